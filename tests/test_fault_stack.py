@@ -13,8 +13,8 @@ Bounds asserted (measured values are in docs/failure_behaviour.md):
   controller is back; the restarted controller takes the joint with a torque step
   < ``READOPT_TORQUE_JUMP_NM`` and tracks again to < ``TRACK_TOL_RAD`` at the end;
 - dead trajectory publisher: the run completes and tracks to < ``TRACK_TOL_RAD``;
-- restarted / reset simulator (nr and rls): torques stay within the limits and the run ends
-  tracking to < ``TRACK_TOL_RAD``.
+- restarted / reset simulator (nr and rls): torques stay within the limits, the tracking error is
+  < 10 ``TRACK_TOL_RAD`` from 200 steps after the restart and the run ends tracking to < ``TRACK_TOL_RAD``.
 """
 from __future__ import annotations
 
@@ -254,12 +254,10 @@ def test_simulator_restart_reinitialises_controllers(start_node, observer: Obser
     err_end = np.abs(observer.tracking_error(end_k))
     after = [k for k in ks if k > (fault_k if how == "reset_service" else 0) + 200]
     err_after = np.max(np.abs([observer.tracking_error(k) for k in after[::20]]))
-    if mode == "nr":
-        assert np.all(err_end < TRACK_TOL_RAD), f"final tracking error {err_end} rad (saturation {sat})"
-        assert err_after < 10 * TRACK_TOL_RAD, f"tracking error {err_after} rad 200 steps after the restart"
-    # RLS mode (the paper's mu = 0.95 estimator) is only shown to stay finite, inside the torque
-    # limits and answering: after a restart its re-estimation is not reliably stable (measured
-    # final errors 2e-3..0.4 rad, run to run); README "Failure behaviour" lists it as a known limit.
+    # RLS mode re-estimates through the reset transient (the coupling torques of the other joints
+    # included) without bursting because paper.yaml bounds trace(P) (rls.trace_max)
+    assert np.all(err_end < TRACK_TOL_RAD), f"final tracking error {err_end} rad (saturation {sat})"
+    assert err_after < 10 * TRACK_TOL_RAD, f"tracking error {err_after} rad 200 steps after the restart"
     j_idx = [JOINT_NAMES.index(j) for j in CONTROLLED]
     tau_peak = np.max(np.abs(tau[:, j_idx]), axis=0)
     if how == "kill_and_start":

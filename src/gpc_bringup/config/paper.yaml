@@ -67,6 +67,8 @@ trajectory_publisher:
     rls.forgetting: 0.95           # mu, the paper's value
     rls.delta: 1.0e-6              # P(0) = I / delta, the paper's value
     rls.dead_zone: 1.0e-12         # rad on the a-priori error of eq. (18); ideal sensors: adapt on almost every step
+    rls.trace_max: 100.0           # safeguard: trace(P) <= 100 from the first update on; the default n/delta = 4e6 lets
+                                   # coupling torques after a simulator reset burst the estimate (tests/test_fault_stack.py)
 
 /gpc/joint1:
   ros__parameters:
