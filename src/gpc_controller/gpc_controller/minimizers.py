@@ -92,8 +92,12 @@ def analytic_increments(G: np.ndarray, lam: np.ndarray, f: np.ndarray, w: np.nda
     return du, float(r @ r + du @ (lam * du))
 
 
-SMALL_NU = 4
+SMALL_NU = 10
 """Up to this control horizon the N-R loop runs on plain floats (numpy call overhead dominates there)."""
+LU_FLOATS_NU = 3
+"""Up to this size the Hessian LU is :func:`ludcmp`/:func:`lubksb` on floats, above it LAPACK getrf/getrs."""
+MATVEC_FLOATS_NU = 6
+"""Up to this size ``Q U`` is a plain-float loop, above it one numpy product."""
 
 
 def ludcmp(A: list[list[float]]) -> list[int]:
@@ -146,6 +150,47 @@ def lubksb(LU: list[list[float]], piv: list[int], b: list[float]) -> list[float]
     return x
 
 
+def cholesky_floats(A: list[list[float]]) -> list[list[float]]:
+    """Lower Cholesky factor ``L`` (``A = L L'``) on plain floats, for the small reduced solves of the crash."""
+    n = len(A)
+    L = [[0.0] * n for _ in range(n)]
+    for j in range(n):
+        Lj = L[j]
+        d = A[j][j]
+        for k in range(j):
+            d -= Lj[k] * Lj[k]
+        if not d > 0.0:
+            raise SolverError(f"reduced Hessian is not positive definite (pivot {d!r} in column {j})")
+        d = math.sqrt(d)
+        Lj[j] = d
+        inv = 1.0 / d
+        for i in range(j + 1, n):
+            Li = L[i]
+            acc = A[i][j]
+            for k in range(j):
+                acc -= Li[k] * Lj[k]
+            Li[j] = acc * inv
+    return L
+
+
+def cholesky_solve_floats(L: list[list[float]], b: list[float]) -> list[float]:
+    """Solve ``L L' x = b`` with the factor of :func:`cholesky_floats`."""
+    n = len(L)
+    y = list(b)
+    for i in range(n):
+        Li = L[i]
+        acc = y[i]
+        for k in range(i):
+            acc -= Li[k] * y[k]
+        y[i] = acc / Li[i]
+    for i in range(n - 1, -1, -1):
+        acc = y[i]
+        for k in range(i + 1, n):
+            acc -= L[k][i] * y[k]
+        y[i] = acc / L[i][i]
+    return y
+
+
 class NewtonRaphson:
     """Damped Newton-Raphson on ``1/2 U'QU + c'U + barrier(U)`` (eqs. 20-25), LU solves.
 
@@ -160,11 +205,21 @@ class NewtonRaphson:
     ----------
     Q : numpy.ndarray
         Constant Hessian of the quadratic part (``2 D'(G'G + Lambda) D``).
+    u_min, u_max : float
+        The box of the barrier (eqs. 24-25).
+    s, eps_b : float
+        Barrier weight and the epsilon inside its denominators.
+    eps, floor : float
+        Stop rule ``|dU_i| <= eps * max(|U_i|, floor)``.
+    max_iter : int
+        Iteration cap.
     """
 
     tau = 0.995
     armijo = 1e-4
     max_backtracks = 40
+    crash_max = 12
+    """Cap on the active-set passes of :meth:`start_point` (each one reduced solve)."""
 
     def __init__(self, Q: np.ndarray, u_min: float, u_max: float, s: float, eps_b: float,
                  eps: float, floor: float, max_iter: int) -> None:
@@ -178,9 +233,18 @@ class NewtonRaphson:
         self.floor = float(floor)
         self.max_iter = int(max_iter)
         self.margin = 1e-6 * (self.u_max - self.u_min)
+        # Iterates may come much closer to a bound than ``margin`` (the barrier optimum of a saturated
+        # input is ~sqrt(s/|g|) away); ``inner`` only keeps a start point strictly inside in floating point.
+        width = self.u_max - self.u_min
+        big = max(abs(self.u_min), abs(self.u_max), 1.0)
+        self.inner = max(1e-12 * width, 8.0 * math.ulp(big)) if math.isfinite(width) else self.margin
         self._diag = slice(None, None, self.nu + 1)
         self._Ql = [[float(v) for v in row] for row in self.Q]
         self.small = self.nu <= SMALL_NU
+        self._Hb = self.Q.copy(order="F")  # Hessian buffer: Q with the diagonal rewritten per iteration
+        self._Hdiag = np.lib.stride_tricks.as_strided(self._Hb, shape=(self.nu,), strides=((self.nu + 1) * self._Hb.itemsize,))
+        self._Qd = np.diag(self.Q).copy()
+        self._rowsum = [math.fsum(row) for row in self._Ql]
 
     def interior(self, U: np.ndarray) -> np.ndarray:
         """Project ``U`` into the strict interior (for warm starts)."""
@@ -222,13 +286,13 @@ class NewtonRaphson:
         if self.small:
             U, it, conv, phi = self._solve_small(c.tolist(), U0.tolist())
             return np.array(U), it, conv, phi
-        return self._solve_numpy(c, U0)
+        return self._solve_numpy(np.asarray(c, dtype=float), np.asarray(U0, dtype=float))
 
     def solve_floats(self, c: list[float], U0: list[float]) -> tuple[list[float], int, bool, float]:
         """:meth:`solve` on plain lists (the controller's per-step path; no array round trip for small Nu)."""
         if self.small:
             return self._solve_small(c, U0)
-        U, it, conv, phi = self._solve_numpy(np.array(c), np.array(U0))
+        U, it, conv, phi = self._solve_numpy(np.array(c, dtype=float), np.array(U0, dtype=float))
         return U.tolist(), it, conv, phi
 
     def cost_floats(self, U: list[float], c: list[float]) -> float:
@@ -249,44 +313,174 @@ class NewtonRaphson:
             val += ui * (0.5 * acc + c[i]) + self.s * (1.0 / (ui - lo_b) + 1.0 / (hi_b - ui))
         return val
 
+    # ------------------------------------------------------------------ start point
     def start_point(self, c: list[float], U_unc: list[float], U_prev: list[float]) -> list[float]:
-        """Warm start for :meth:`solve_floats`: the unconstrained optimum ``U* = -Q^-1 c`` when it is inside.
+        """Warm start for :meth:`solve_floats`.
 
-        Inside the box with a small barrier weight, Newton converges from ``U*`` in one iteration.
-        Otherwise ``U*`` is projected onto the box and every clipped input is moved onto the barrier's
-        central path, at the distance ``delta`` from its bound where the barrier slope
-        ``s/(delta + eps_b)^2`` balances the quadratic's gradient ``|g_i|`` there; the better (by cost)
-        of that point and the shifted previous solution ``U_prev`` is returned.
+        Inside the box: the unconstrained optimum ``U* = -Q^-1 c`` (with a small barrier weight Newton
+        converges from there in one iteration). Otherwise an active-set crash (:meth:`crash`) solves
+        the bounded QP ``min 1/2 U'QU + c'U, u_min <= U <= u_max`` and moves every active input onto
+        the barrier's central path; should the crash fail (singular reduced Hessian, non-finite data,
+        no convergence within :attr:`crash_max` passes), the better by cost of its last point and the
+        shifted previous solution ``U_prev`` is returned.
         """
         lo = self.u_min + self.margin
         hi = self.u_max - self.margin
-        inside = True
         for v in U_unc:
             if not lo < v < hi:
-                inside = False
                 break
-        if inside:
+        else:
             return list(U_unc)
+        try:
+            U, ok = self.crash(c, U_unc, U_prev)
+        except (ArithmeticError, ValueError):
+            U, ok = self._project(c, U_unc), False
+        if ok:
+            return U
+        Uq = [lo if v < lo else hi if v > hi else v for v in U_prev]
+        if all(v == v for v in Uq) and self.cost_floats(Uq, c) < self.cost_floats(U, c):
+            return Uq
+        return U
+
+    def _project(self, c: list[float], U_unc: list[float]) -> list[float]:
+        """Fallback start: ``U*`` clipped into the interior (NaN entries at the box centre)."""
+        lo = self.u_min + self.margin
+        hi = self.u_max - self.margin
+        mid = 0.5 * (self.u_min + self.u_max)
+        return [mid if v != v else lo if v < lo else hi if v > hi else v for v in U_unc]
+
+    def crash(self, c: list[float], U_unc: list[float], U_prev: list[float] | None = None) -> tuple[list[float], bool]:
+        """Active-set crash start: the bounded QP's active set, then the barrier's central path.
+
+        Primal-dual active-set passes on ``min 1/2 U'QU + c'U, u_min <= U <= u_max``, starting from the
+        inputs at a bound in the shifted previous solution ``U_prev`` (receding horizon: the active set
+        changes little from step to step) or else where ``U*`` is outside: fix the active inputs at their bounds, solve the reduced system
+        ``Q_FF U_F = -(c_F + Q_FA U_A)`` (Cholesky), then free active inputs whose multiplier
+        ``g_i = (QU + c)_i`` has the wrong sign and fix free inputs that left the box. Once the set
+        repeats, every active input is placed at the distance ``delta_i`` from its bound where the
+        barrier slope balances the multiplier, ``s/(delta_i + eps_b)^2 = |g_i|`` (limited by the
+        curvature bound ``s/(delta_i + eps_b)^2 = Q_ii delta_i`` when ``g_i`` is ~0), and the free
+        inputs are re-solved for that placement. Newton then starts within its quadratic region.
+
+        Returns
+        -------
+        U, ok
+            The start point (strictly inside) and whether the active set settled.
+        """
         n = self.nu
         Q = self._Ql
-        Up = [min(max(v, self.u_min), self.u_max) if v == v else 0.5 * (self.u_min + self.u_max) for v in U_unc]
-        clipped = [not lo < v < hi for v in Up]
-        s = self.s
-        cap = 0.25 * (self.u_max - self.u_min)
-        for i in range(n):
-            if not clipped[i]:
-                continue
-            g = c[i]
-            for k in range(n):
-                g += Q[i][k] * Up[k]
-            delta = math.sqrt(s / abs(g)) - self.eps_b if (s > 0.0 and g != 0.0) else 0.0
-            delta = min(max(delta, self.margin), cap)
-            Up[i] = self.u_min + delta if Up[i] < 0.5 * (self.u_min + self.u_max) else self.u_max - delta
-        Uq = [lo if v < lo else hi if v > hi else v for v in U_prev]
-        if all(v == v for v in Uq) and self.cost_floats(Uq, c) < self.cost_floats(Up, c):
-            return Uq
-        return Up
+        umin = self.u_min
+        umax = self.u_max
+        act = [1 if v > umax else -1 if v < umin else 0 for v in U_unc]
+        if U_prev is not None and len(U_prev) == n:
+            near = 1e-3 * (umax - umin)
+            hi_n = umax - near
+            lo_n = umin + near
+            for i, v in enumerate(U_prev):
+                if v > hi_n:
+                    act[i] = 1
+                elif v < lo_n:
+                    act[i] = -1
+        ok = False
+        L: list[list[float]] | None = None
+        F: list[int] = []
+        U: list[float] = []
+        g: list[float] = []
+        seen: set[tuple[int, ...]] = set()
+        for _ in range(self.crash_max):
+            key = tuple(act)
+            if key in seen:
+                break
+            seen.add(key)
+            U = [umax if a > 0 else umin if a < 0 else 0.0 for a in act]
+            F = [i for i in range(n) if act[i] == 0]
+            if F:
+                L = cholesky_floats([[Q[i][j] for j in F] for i in F])
+                self._free_solve(L, F, act, U, c)
+            if not F and (min(act) == max(act)):
+                # every input at the same bound: g = c + Q 1 u_bound from the precomputed row sums
+                ub = U[0]
+                g = [ci + ub * r for ci, r in zip(c, self._rowsum)]
+            else:
+                g = []
+                for i in range(n):
+                    qi = Q[i]
+                    acc = c[i]
+                    for k in range(n):
+                        acc += qi[k] * U[k]
+                    g.append(acc)
+            changed = False
+            for i in range(n):
+                a = act[i]
+                if a == 0:
+                    if U[i] > umax:
+                        act[i] = 1
+                        changed = True
+                    elif U[i] < umin:
+                        act[i] = -1
+                        changed = True
+                elif (g[i] > 0.0) if a > 0 else (g[i] < 0.0):
+                    act[i] = 0
+                    changed = True
+            if not changed:
+                ok = True
+                break
+        if not U or not all(math.isfinite(v) for v in U) or not all(math.isfinite(v) for v in g):
+            return self._project(c, U_unc), False
+        if not ok:
+            # the last pass's point, clipped: a fair start, no better
+            return self._project(c, U), False
+        self._place(act, U, g)
+        if F:
+            assert L is not None
+            self._free_solve(L, F, act, U, c)
+            lo = umin + self.margin
+            hi = umax - self.margin
+            for i in F:
+                v = U[i]
+                U[i] = lo if v < lo else hi if v > hi else v
+        return U, True
 
+    def _free_solve(self, L: list[list[float]], F: list[int], act: list[int], U: list[float], c: list[float]) -> None:
+        """``U_F = -Q_FF^-1 (c_F + Q_FA U_A)`` in place."""
+        Q = self._Ql
+        A = [j for j in range(self.nu) if act[j] != 0]
+        rhs = []
+        for i in F:
+            qi = Q[i]
+            acc = c[i]
+            for j in A:
+                acc += qi[j] * U[j]
+            rhs.append(-acc)
+        x = cholesky_solve_floats(L, rhs)
+        for k, i in enumerate(F):
+            U[i] = x[k]
+
+    def _place(self, act: list[int], U: list[float], g: list[float]) -> None:
+        """Move the active inputs from their bounds onto the barrier's central path (in place)."""
+        s = self.s
+        eb = self.eps_b
+        Q = self._Ql
+        dmin = self.inner
+        dmax = 0.25 * (self.u_max - self.u_min)
+        for i in range(self.nu):
+            a = act[i]
+            if a == 0:
+                continue
+            if s > 0.0:
+                m = -g[i] if a > 0 else g[i]
+                q = Q[i][i]
+                d = math.sqrt(s / m) - eb if m > 0.0 else dmax
+                if q > 0.0 and q * (d + eb) > 0.1 * m:  # the curvature, not the multiplier, holds it
+                    d1 = (s / q) ** (1.0 / 3.0) - eb
+                    if d1 < d:
+                        d = d1
+            else:
+                d = self.margin
+            d = dmin if d < dmin else dmax if d > dmax else d
+            U[i] = self.u_max - d if a > 0 else self.u_min + d
+
+    # ------------------------------------------------------------------ Newton-Raphson loops
     def _phi_small(self, U: list[float], c: list[float], QU: list[float], il: list[float], ih: list[float]) -> float:
         """Cost at ``U`` on lists, filling ``QU``, ``il = 1/(U - u_min + eps_b)``, ``ih = 1/(u_max - U + eps_b)``."""
         Q = self._Ql
@@ -313,6 +507,9 @@ class NewtonRaphson:
         return 0.5 * quad + lin + self.s * bar
 
     def _solve_small(self, c: list[float], U0: list[float]) -> tuple[list[float], int, bool, float]:
+        # Plain floats; the LU is ludcmp/lubksb up to LU_FLOATS_NU, LAPACK getrf/getrs above. The cost at
+        # a trial point U + alpha dU needs Q(U + alpha dU) = QU - alpha (g + h dU), from the Newton system
+        # (Q + diag h) dU = -g itself, so only the gradient at each iterate costs a product with Q.
         Q = self._Ql
         n = self.nu
         rn = range(n)
@@ -320,41 +517,63 @@ class NewtonRaphson:
         s2 = 2.0 * s
         umin = self.u_min
         umax = self.u_max
-        lo_i = umin + self.margin
-        hi_i = umax - self.margin
+        lo_b = umin - self.eps_b
+        hi_b = umax + self.eps_b
+        lo_i = umin + self.inner
+        hi_i = umax - self.inner
         eps = self.eps
         floor = self.floor
         tau = self.tau
         armijo = self.armijo
+        lapack_lu = n > LU_FLOATS_NU
         U = [lo_i if v < lo_i else hi_i if v > hi_i else v for v in U0]
         for v in U:
             if v != v:  # NaN warm start
                 U = [0.5 * (umin + umax)] * n
                 break
-        QU = [0.0] * n
-        il = [0.0] * n
-        ih = [0.0] * n
-        phi = self._phi_small(U, c, QU, il, ih)
+        phi = math.nan
+        have_phi = False
         converged = False
         it = 0
         while it < self.max_iter:
             it += 1
+            if n > MATVEC_FLOATS_NU:
+                QU = self.Q.dot(U).tolist()
+            else:
+                QU = [0.0] * n
+                for i in rn:
+                    qi = Q[i]
+                    acc = 0.0
+                    for k in rn:
+                        acc += qi[k] * U[k]
+                    QU[i] = acc
             g = [0.0] * n
-            Hm = [row[:] for row in Q]
+            h = [0.0] * n
             for i in rn:
-                a = il[i]
-                b = ih[i]
-                g[i] = QU[i] + c[i] + s * (b * b - a * a)
-                Hm[i][i] += s2 * (a * a * a + b * b * b)
-            piv = ludcmp(Hm)
-            dU = lubksb(Hm, piv, [-v for v in g])
+                ui = U[i]
+                a = 1.0 / (ui - lo_b)
+                b = 1.0 / (hi_b - ui)
+                a2 = a * a
+                b2 = b * b
+                g[i] = QU[i] + c[i] + s * (b2 - a2)
+                h[i] = s2 * (a2 * a + b2 * b)
+            if lapack_lu:
+                np.add(self._Qd, h, out=self._Hdiag)
+                lu, piv, info = _getrf(self._Hb)
+                if info != 0:
+                    raise SolverError(f"Hessian is singular (getrf info={info})")
+                dU = (-_getrs(lu, piv, g)[0]).tolist()
+            else:
+                Hm = [row[:] for row in Q]
+                for i in rn:
+                    Hm[i][i] += h[i]
+                piv = ludcmp(Hm)
+                dU = lubksb(Hm, piv, [-v for v in g])
             small = True
             alpha = 1.0
-            slope = 0.0
             for i in rn:
                 d = dU[i]
                 ui = U[i]
-                slope += g[i] * d
                 if small:
                     a = ui if ui > 0.0 else -ui
                     if (d if d > 0.0 else -d) > eps * (a if a > floor else floor):
@@ -367,76 +586,108 @@ class NewtonRaphson:
                     continue
                 if a < alpha:
                     alpha = a
-            QUn = [0.0] * n
-            iln = [0.0] * n
-            ihn = [0.0] * n
+            if not small and not have_phi:
+                phi = 0.0
+                for i in rn:
+                    ui = U[i]
+                    phi += ui * (0.5 * QU[i] + c[i]) + s * (1.0 / (ui - lo_b) + 1.0 / (hi_b - ui))
+            QdU = [-(g[i] + h[i] * dU[i]) for i in rn]
+            slope = 0.0
+            if not small:
+                for i in rn:
+                    slope += g[i] * dU[i]
             for _ in range(self.max_backtracks):
-                Un = [U[i] + alpha * dU[i] for i in rn]
-                phin = self._phi_small(Un, c, QUn, iln, ihn)
+                Un = [0.0] * n
+                phin = 0.0
+                for i in rn:
+                    ui = U[i] + alpha * dU[i]
+                    Un[i] = ui
+                    phin += ui * (0.5 * (QU[i] + alpha * QdU[i]) + c[i]) + s * (1.0 / (ui - lo_b) + 1.0 / (hi_b - ui))
                 if small or phin <= phi + armijo * alpha * slope:
                     break
                 alpha *= 0.5
-            U, QU, il, ih, phi = Un, QUn, iln, ihn, phin
+            U, phi = Un, phin
+            have_phi = True
             if small:
                 converged = True
                 break
         return U, it, converged, phi
 
     def _solve_numpy(self, c: np.ndarray, U0: np.ndarray) -> tuple[np.ndarray, int, bool, float]:
+        # The iteration of _solve_small with few numpy calls (each costs about as much as the
+        # arithmetic at this size): ``.dot`` rather than ``@``, no broadcasting, the Hessian written
+        # into a buffer through a view of its diagonal.
         Q = self.Q
+        Hb = self._Hb
+        dv = self._Hdiag
+        Qd = self._Qd
         s = self.s
+        s2 = 2.0 * s
         lo_b = self.u_min - self.eps_b
         hi_b = self.u_max + self.eps_b
         umin = self.u_min
         umax = self.u_max
-        U = np.clip(U0, umin + self.margin, umax - self.margin)
-        diag = self._diag
         eps = self.eps
         floor = self.floor
+        tau = self.tau
+        armijo = self.armijo
+        U = np.minimum(np.maximum(U0, umin + self.inner), umax - self.inner)
+        chk = U.dot(U)
+        if chk != chk:  # NaN warm start
+            U = np.full(self.nu, 0.5 * (umin + umax))
+        QU = Q.dot(U)
+        ia = 1.0 / (U - lo_b)
+        ib = 1.0 / (hi_b - U)
+        phi = math.nan  # computed when the Armijo test first needs it
+        have_phi = False
         converged = False
         it = 0
-        QU = Q @ U
-        il = 1.0 / (U - lo_b)
-        ih = 1.0 / (hi_b - U)
-        phi = 0.5 * float(U @ QU) + float(c @ U) + s * float(il.sum() + ih.sum())
         while it < self.max_iter:
             it += 1
-            g = QU + c + s * (ih * ih - il * il)
-            Hm = Q.copy(order="F")
-            Hm.flat[diag] += (2.0 * s) * (il * il * il + ih * ih * ih)
-            lu, piv, info = _getrf(Hm, overwrite_a=1)
+            ia2 = ia * ia
+            ib2 = ib * ib
+            g = QU + c + s * (ib2 - ia2)
+            np.add(Qd, s2 * (ia2 * ia + ib2 * ib), out=dv)
+            lu, piv, info = _getrf(Hb)
             if info != 0:
                 raise SolverError(f"Hessian is singular (getrf info={info})")
-            dU, _ = _getrs(lu, piv, g)
-            dU = -dU
-            small = bool(np.all(np.abs(dU) <= eps * np.maximum(np.abs(U), floor)))
-            # fraction-to-boundary step limit
-            alpha = 1.0
-            neg = dU < 0.0
-            if neg.any():
-                a = float(np.min((U[neg] - umin) / -dU[neg])) * self.tau
-                if a < alpha:
-                    alpha = a
-            pos = ~neg
-            if pos.any():
-                dp = dU[pos]
-                nz = dp > 0.0
-                if nz.any():
-                    a = float(np.min((umax - U[pos][nz]) / dp[nz])) * self.tau
-                    if a < alpha:
-                        alpha = a
-            slope = float(g @ dU)
-            for _ in range(self.max_backtracks):
-                Un = U + alpha * dU
-                QUn = Q @ Un
-                iln = 1.0 / (Un - lo_b)
-                ihn = 1.0 / (hi_b - Un)
-                phin = 0.5 * float(Un @ QUn) + float(c @ Un) + s * float(iln.sum() + ihn.sum())
-                if small or phin <= phi + self.armijo * alpha * slope:
-                    break
-                alpha *= 0.5
-            U, QU, il, ih, phi = Un, QUn, iln, ihn, phin
+            p = _getrs(lu, piv, g)[0]  # the Newton step is dU = -p
+            pl = p.tolist()
+            Ul = U.tolist()
+            small = True
+            r = 0.0  # largest |dU_i| / distance to the bound it heads for
+            for d, u in zip(pl, Ul):
+                if small:
+                    a = u if u > 0.0 else -u
+                    if (d if d > 0.0 else -d) > eps * (a if a > floor else floor):
+                        small = False
+                if d > 0.0:
+                    a = d / (u - umin)
+                elif d < 0.0:
+                    a = -d / (umax - u)
+                else:
+                    continue
+                if a > r:
+                    r = a
+            alpha = tau / r if r > tau else 1.0
             if small:
+                U = U - alpha * p
+                QU = Q.dot(U)
+                phi = float(U.dot(0.5 * QU + c) + s * ((1.0 / (U - lo_b)).sum() + (1.0 / (hi_b - U)).sum()))
                 converged = True
                 break
+            if not have_phi:
+                phi = float(U.dot(0.5 * QU + c) + s * (ia.sum() + ib.sum()))
+            slope = -float(g.dot(p))
+            for _ in range(self.max_backtracks):
+                Un = U - alpha * p
+                QUn = Q.dot(Un)
+                ian = 1.0 / (Un - lo_b)
+                ibn = 1.0 / (hi_b - Un)
+                phin = float(Un.dot(0.5 * QUn + c) + s * (ian.sum() + ibn.sum()))
+                if phin <= phi + armijo * alpha * slope:
+                    break
+                alpha *= 0.5
+            U, QU, ia, ib, phi = Un, QUn, ian, ibn, phin
+            have_phi = True
         return U, it, converged, phi

@@ -1,0 +1,124 @@
+"""Newton-Raphson with barriers (eqs. 20-25) on constrained problems: the active-set crash start
+(:meth:`NewtonRaphson.start_point`) and the solve from it, against a bounded-QP reference.
+
+Reference: ``min 1/2 U'QU + c'U, u_min <= U <= u_max`` by bounded least squares (scipy ``lsq_linear``,
+BVLS, on ``Q = R'R``). The barrier optimum lies within ~``sqrt(s/|g_i|)`` of the bound of every active
+input, so the stated agreement tolerance is ``TOL = 1e-4 (u_max - u_min)``, as in ``bench/bench_gpc.py``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import lsq_linear
+
+from gpc_controller.minimizers import NewtonRaphson, SolverError, quadratic_in_u
+from gpc_controller.carima import CARIMAModel
+from gpc_controller.predictor import predictor_matrices
+
+U_MIN, U_MAX = -1.0, 2.0
+TOL = 1e-4 * (U_MAX - U_MIN)
+
+
+def _problem(nu: int, seed: int, s: float = 1e-8) -> tuple[NewtonRaphson, np.ndarray, np.ndarray]:
+    """A GPC quadratic (eq. 9) whose unconstrained optimum ``U*`` is well outside the box in places."""
+    p = predictor_matrices(CARIMAModel((-1.5, 0.7), (0.5, 0.3), 1), 1, max(10, nu + 2), nu)
+    _H, Q, _R1, _v0 = quadratic_in_u(p.G, np.full(nu, 0.3))
+    rng = np.random.default_rng(seed)
+    U_star = rng.uniform(U_MIN - 3.0, U_MAX + 3.0, size=nu)
+    c = -Q @ U_star
+    return NewtonRaphson(Q, U_MIN, U_MAX, s, 1e-6, 1e-7, 1.0, 50), c, U_star
+
+
+def _bounded_qp(Q: np.ndarray, c: np.ndarray) -> np.ndarray:
+    R = np.linalg.cholesky(Q).T
+    return lsq_linear(R, -np.linalg.solve(R.T, c), bounds=(U_MIN, U_MAX), method="bvls", tol=1e-15).x
+
+
+CASES = [(nu, seed) for nu in range(1, 11) for seed in range(4)]
+
+
+@pytest.mark.parametrize(("nu", "seed"), CASES)
+def test_crash_start_solves_the_bounded_qp_in_few_iterations(nu: int, seed: int) -> None:
+    nr, c, U_star = _problem(nu, seed)
+    ref = _bounded_qp(nr.Q, c)
+    if np.all((ref > U_MIN + 1e-6) & (ref < U_MAX - 1e-6)):
+        pytest.skip("no limit active for this draw")
+    cl = c.tolist()
+    U0 = nr.start_point(cl, U_star.tolist(), [0.0] * nu)
+    assert all(U_MIN < u < U_MAX for u in U0)
+    U, it, conv, phi = nr.solve_floats(cl, U0)
+    assert conv and it <= 3
+    assert all(U_MIN < u < U_MAX for u in U)
+    np.testing.assert_allclose(U, ref, atol=TOL)
+    np.testing.assert_allclose(phi, nr.cost(np.array(U), c), rtol=1e-9, atol=1e-12)
+    # stationary point of the barrier cost (eq. 24, corrected sign)
+    np.testing.assert_allclose(nr.gradient(np.array(U), c), 0.0, atol=1e-6 * np.abs(c).max())
+
+
+@pytest.mark.parametrize("nu", [1, 2, 3, 5, 8, 10])
+def test_crash_finds_the_active_set_and_uses_the_previous_one(nu: int) -> None:
+    nr, c, U_star = _problem(nu, 11)
+    ref = _bounded_qp(nr.Q, c)
+    U0, ok = nr.crash(c.tolist(), U_star.tolist())
+    assert ok
+    at_hi = ref > U_MAX - 1e-9
+    at_lo = ref < U_MIN + 1e-9
+    U0 = np.array(U0)
+    assert np.all(U0[at_hi] > U_MAX - 0.01) and np.all(U0[at_lo] < U_MIN + 0.01)
+    # the previous solution's active set is the first guess: the same point results
+    U1, ok1 = nr.crash(c.tolist(), U_star.tolist(), nr.solve(c, U0)[0].tolist())
+    assert ok1
+    np.testing.assert_allclose(U1, U0, atol=1e-12)
+
+
+@pytest.mark.parametrize("nu", [2, 4, 7, 10])
+def test_every_iterate_stays_strictly_inside_from_a_poor_start(nu: int) -> None:
+    nr, c, _ = _problem(nu, 5)
+    start = np.full(nu, U_MAX - 1e-3)  # near one bound, whatever the optimum
+    final, it_end, conv, _ = nr.solve(c, start)
+    assert conv
+    for k in range(1, it_end + 1):
+        nr.max_iter = k
+        U, it, _, phi = nr.solve(c, start)
+        assert it == k
+        assert np.all(U > U_MIN) and np.all(U < U_MAX) and math.isfinite(phi)
+    np.testing.assert_allclose(U, final, atol=0.0)
+
+
+@pytest.mark.parametrize("nu", [4, 6, 10])
+def test_float_and_lapack_paths_agree_on_constrained_problems(nu: int) -> None:
+    nr, c, U_star = _problem(nu, 7)
+    U0 = nr.start_point(c.tolist(), U_star.tolist(), [0.0] * nu)
+    a = nr._solve_small(c.tolist(), U0)
+    b = nr._solve_numpy(c, np.array(U0))
+    np.testing.assert_allclose(a[0], b[0], atol=1e-12)
+    assert a[1] == b[1] and a[2] == b[2]
+    np.testing.assert_allclose(a[3], b[3], rtol=1e-10)
+
+
+def test_inside_start_is_the_unconstrained_optimum_unchanged() -> None:
+    nr, _c, _ = _problem(3, 0)
+    U_star = [0.1, 0.5, 1.2]
+    c = (-nr.Q @ np.array(U_star)).tolist()
+    assert nr.start_point(c, U_star, [9.0, 9.0, 9.0]) == U_star
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_nonfinite_data_give_a_finite_start_and_no_silent_result(bad: float) -> None:
+    nr, c, U_star = _problem(4, 1)
+    U_unc = U_star.tolist()
+    U_unc[1] = bad
+    U0 = nr.start_point(c.tolist(), U_unc, [bad] * 4)
+    assert len(U0) == 4 and all(U_MIN < u < U_MAX for u in U0)
+    cl = c.tolist()
+    cl[2] = bad
+    U0 = nr.start_point(cl, U_unc, [0.0] * 4)
+    assert all(U_MIN < u < U_MAX for u in U0)
+    try:
+        U, _it, conv, phi = nr.solve_floats(cl, U0)
+    except SolverError:
+        return
+    # the controller falls back to the clipped analytic law on a non-finite result
+    assert not conv or not math.isfinite(phi) or not all(math.isfinite(u) for u in U)
