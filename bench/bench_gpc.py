@@ -5,10 +5,11 @@ Plant: one joint as a double integrator (inertia 1 kg m^2, dt = 1 ms) with the n
 tracking a 0.5 rad step with torque limits +-20 N m, so the limits are active for the first ~0.2 s.
 Per (Nu, N2): the full ``JointGPC.step`` time (median, p99, µs) in N-R mode (fixed model) and RLS mode,
 N-R iteration counts; then, on the recorded N-R problems of the saturated phase
-(``min 1/2 U'QU + c'U, u_min <= U <= u_max``), the time of our Newton-Raphson minimiser (warm start
-as in the controller: the unconstrained optimum if inside, else the better of the projected one on the
-barrier's central path and the shifted previous solution; its cost is included) against SLSQP and trust-constr (scipy, bounds, tight tolerances, on the problem
-scaled to unit Hessian norm) and OSQP (warm started, polished). Agreement: max |U - U_ours| over the
+(``min 1/2 U'QU + c'U, u_min <= U <= u_max``), the time of our Newton-Raphson minimiser (start point
+as in the controller, :meth:`NewtonRaphson.start_point`: the unconstrained optimum if inside, else the
+active-set crash, seeded by the shifted previous solution, with the active inputs on the barrier's
+central path; its cost is included) against SLSQP and trust-constr (scipy, bounds, tight tolerances,
+on the problem scaled to unit Hessian norm) and OSQP (warm started, polished). Agreement: max |U - U_ours| over the
 problems, in N m; tolerance ``1e-4 * (u_max - u_min)`` (the barrier optimum is within ~s/gradient of
 the bounded QP optimum).
 
