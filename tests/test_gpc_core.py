@@ -125,6 +125,8 @@ def test_closed_loop_step_matches_hand_written_law(mode: str) -> None:
     ({"nr_s": -1.0}, r"nr_s=-1.0"),
     ({"nr_eps": 0.0}, r"nr_eps=0.0"),
     ({"nr_max_iter": 0}, r"nr_max_iter=0"),
+    ({"nr_max_iter": float("inf")}, r"nr_max_iter=inf must be an integer"),
+    ({"N2": float("nan")}, r"N2=nan must be an integer"),
     ({"a": (float("nan"),)}, r"finite"),
 ])
 def test_config_validation(changes: dict, match: str) -> None:

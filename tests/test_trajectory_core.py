@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from trajectory_msgs.msg import JointTrajectory
 
-from gpc_msgs_py.trajectory import ReferenceTrajectory, TrajectoryError
+from gpc_msgs_py.trajectory import GRID_BLOCK, ReferenceTrajectory, TrajectoryError
 from trajectory_publisher.profiles import (
     CubicProfile, PlanRequest, ProfileError, QuinticProfile, SinusoidProfile, SplineProfile, StepProfile,
     TrajectoryPlanner, TrapezoidProfile, load_joint_limits, load_waypoints, profiles_to_msg, profiles_to_trajectory,
@@ -69,6 +69,25 @@ def test_sample_positions_matches_sample_across_segments_and_ends() -> None:
         got = tr.sample_positions(0, t0_ns, 1_000_000, 100)
         want = tr.sample((t0_ns + np.arange(1, 101) * 1_000_000) / 1e9, 0)[0]
         np.testing.assert_allclose(got, want, atol=1e-13, rtol=0)
+
+
+@pytest.mark.parametrize("dt_ns, offset_ns", [(1_000_000, 0), (1_000_000, 250_000), (700_000, 123)])
+@pytest.mark.parametrize("count", [21, GRID_BLOCK // 4 + 1])
+def test_grid_cached_windows_equal_direct_sampling(dt_ns: int, offset_ns: int, count: int) -> None:
+    """A lockstep sweep (t0 advancing by dt across cache blocks, then time going back) gives what sample gives."""
+    rng = np.random.default_rng(5)
+    times = np.round(np.r_[0.0, np.cumsum(rng.uniform(0.05, 0.8, 8))], 9)
+    p, v, a = rng.normal(size=(3, times.size, 2))
+    tr = ReferenceTrajectory.from_knots(["a", "b"], START_NS, times, p, v, a)
+    n_steps = int((times[-1] * 1e9 + START_NS) // dt_ns) + 50
+    ks = list(range(0, n_steps, 7)) + list(range(n_steps // 3, n_steps // 3 + 2 * GRID_BLOCK)) + [5, 0]
+    for k in ks:
+        t0_ns = k * dt_ns + offset_ns
+        for j in (0, 1):
+            got = tr.sample_positions(j, t0_ns, dt_ns, count)
+            want = tr.sample((t0_ns + np.arange(1, count + 1) * dt_ns) / 1e9, j)[0]
+            np.testing.assert_allclose(got, want, atol=1e-12, rtol=0)
+            got[:] = np.nan  # the caller owns the array: the cache must be unaffected
 
 
 def test_message_round_trip_is_exact() -> None:

@@ -14,6 +14,7 @@ Receding horizon: only ``u(t)`` is applied, saturated to ``[u_min, u_max]``.
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -139,7 +140,7 @@ class GPCConfig:
             raise GPCConfigError(f"mode={self.mode!r} must be one of {list(MODES)}")
         for name in ("N1", "N2", "Nu", "delay", "nr_max_iter"):
             v = getattr(self, name)
-            if isinstance(v, bool) or int(v) != v:
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v) or int(v) != v:
                 raise GPCConfigError(f"{name}={v!r} must be an integer")
         if self.N1 < 1:
             raise GPCConfigError(f"N1={self.N1} must be >= 1")

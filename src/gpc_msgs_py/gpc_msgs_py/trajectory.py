@@ -37,13 +37,15 @@ from builtin_interfaces.msg import Duration
 from numpy.typing import ArrayLike
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-__all__ = ["TrajectoryError", "ReferenceTrajectory", "MAX_KNOTS", "MAX_JOINTS"]
+__all__ = ["TrajectoryError", "ReferenceTrajectory", "MAX_KNOTS", "MAX_JOINTS", "GRID_BLOCK"]
 
 NS_PER_S = 1_000_000_000
 MAX_KNOTS = 1_000_000
 """Upper bound on knots in one trajectory; larger messages are refused before any work is done."""
 MAX_JOINTS = 64
 """Upper bound on joints in one trajectory."""
+GRID_BLOCK = 2048
+"""Grid samples :meth:`ReferenceTrajectory.sample_positions` precomputes per joint, period and phase."""
 
 
 class TrajectoryError(ValueError):
@@ -95,7 +97,7 @@ class ReferenceTrajectory:
 
     __slots__ = (
         "joint_names", "start_time_ns", "end_time_ns", "_t_ns", "_t_s", "_p", "_v", "_a", "_coef",
-        "_inv_h_ns", "_inv_h_s", "_steps", "_index", "_t_list", "_coef_list", "_inv_h_list",
+        "_inv_h_ns", "_inv_h_s", "_steps", "_index", "_t_list", "_coef_list", "_inv_h_list", "_grid",
     )
 
     def __init__(self, joint_names: tuple[str, ...], start_time_ns: int, t_ns: np.ndarray,
@@ -120,6 +122,7 @@ class ReferenceTrajectory:
             self._inv_h_ns = np.zeros(0)
             self._inv_h_s = np.zeros(0)
         self._steps: dict[tuple[int, int], np.ndarray] = {}
+        self._grid: dict[tuple[int, int, int], tuple[int, np.ndarray]] = {}
         self._t_list: list[int] = t_ns.tolist()
         self._inv_h_list: list[float] = self._inv_h_ns.tolist()
         self._coef_list: list[list[list[float]]] = self._coef.transpose(0, 2, 1).tolist()
@@ -390,7 +393,10 @@ class ReferenceTrajectory:
         """Reference positions ``y_r(t0 + j*dt)`` for ``j = 1..count`` (the GPC horizon, eq. (4)).
 
         The hot path of every controller step. Time arithmetic is integer ns; segment coefficients are
-        precomputed; a window entirely in the final hold costs one ``numpy.full``.
+        precomputed; a window entirely in the final hold costs one ``numpy.full``. Successive calls on
+        one time grid (lockstep: ``t0`` advances by ``dt``) are served from a block of
+        :data:`GRID_BLOCK` precomputed grid samples, a slice copy instead of six polynomial passes;
+        the block holds the same values a direct evaluation gives.
 
         Parameters
         ----------
@@ -410,6 +416,32 @@ class ReferenceTrajectory:
         """
         p = self._p[joint_index]
         rel0 = t0_ns - self.start_time_ns
+        t = self._t_ns
+        last = t[-1]
+        if rel0 + dt_ns >= last or t.size == 1:
+            return np.full(count, p[-1])
+        # grid index m of y_r(t0 + dt): rel = phase + m * dt
+        phase = rel0 % dt_ns
+        m_first = (rel0 - phase) // dt_ns + 1
+        key = (joint_index, dt_ns, phase)
+        block = self._grid.get(key)
+        if block is not None:
+            i = m_first - block[0]
+            values = block[1]
+            if i >= 0 and i + count <= values.size:
+                return values[i : i + count].copy()
+        if count > GRID_BLOCK // 4:
+            return self._window(joint_index, rel0, dt_ns, count)
+        if len(self._grid) > 32:
+            self._grid.clear()
+        values = self._window(joint_index, rel0, dt_ns, GRID_BLOCK)
+        values.setflags(write=False)
+        self._grid[key] = (m_first, values)
+        return values[:count].copy()
+
+    def _window(self, joint_index: int, rel0: int, dt_ns: int, count: int) -> np.ndarray:
+        """``y_r`` at relative times ``rel0 + j*dt``, ``j = 1..count``, by direct evaluation (new array)."""
+        p = self._p[joint_index]
         t = self._t_ns
         last = t[-1]
         if rel0 + dt_ns >= last or t.size == 1:
