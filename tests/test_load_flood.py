@@ -25,7 +25,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 
 from bench_flood import run_stack  # noqa: E402
-from gpc_bringup.offline import run_offline  # noqa: E402
+from gpc_bringup.offline import load_experiment, run_offline  # noqa: E402
 from gpc_bringup.supervisor import reserve_domain  # noqa: E402
 from gpc_msgs_py.contract import JOINT_NAMES  # noqa: E402
 
@@ -130,7 +130,10 @@ def test_flood_does_not_stall_or_corrupt_lockstep(topic: str, domain: int, tmp_p
 
     # 3. the bag: counts on the topics that were not flooded, and the flood received and rejected.
     counts = bag["counts"]
-    assert counts["/clock"] == N_STEPS + 1 + republished, counts
+    # /clock goes out with every clock_every-th state (and the last), re-published states included
+    clock_every = int(load_experiment(out / "params.yaml").sim.get("clock_every", 1))
+    ks = stamps // round(DT_S * 1e9)
+    assert counts["/clock"] == int(np.count_nonzero((ks % clock_every == 0) | (ks == N_STEPS))), counts
     for joint in JOINT_NAMES:
         st = np.asarray(bag["status_stamps"][f"/gpc/{joint}/status"])
         # One status per state stepped through the core, in order: states 0..N-1 (and N if it arrived

@@ -36,6 +36,8 @@ puma_sim:
     stepping: lockstep             # deterministic whatever the machine load
     command_timeout: 2.0           # s (wall) before the hold-then-brake policy takes a silent joint
     republish_period: 0.5          # s (wall) before an unanswered state is sent again (late joiners)
+    clock_every: 10                # /clock every 10 states (10 ms of sim time): each /clock costs every sim-time node a wake-up
+                                   # (~0.1 ms CPU each on 2 cores); the recorder logs receive times by the wall clock
     measurement.enabled: false     # ideal sensors, as in the paper
 
 trajectory_publisher:
@@ -120,5 +122,7 @@ trajectory_publisher:
 
 mcap_recorder:
   ros__parameters:
+    use_sim_time: false            # log_time = wall receive time, as `ros2 bag record` without --use-sim-time; the
+                                   # messages' own header stamps carry simulation time
     # topics: not set = every topic on the graph (an empty YAML list has no type in ROS 2)
     compression: zstd
