@@ -159,26 +159,36 @@ def free_response_t(at: list[float], bd: list[float], t_poly: list[float], yf_hi
         ``[du_f(t-1), du_f(t-2), ...]``, at least ``max(nb+d, nt)`` entries.
     """
     na1 = len(at) - 1
-    nbd = len(bd) - 1
     nt = len(t_poly) - 1
+    # Preallocated, oldest first; the terms are (lag, coefficient) pairs with the zero ones dropped,
+    # signs folded in so that every update is a sum (same roundings as the textbook recursion).
     ys = list(reversed(yf_hist))
     dus = list(reversed(duf_hist))
-    out = []
-    for _j in range(n):
+    ny = len(ys)
+    nd = len(dus)
+    ys.extend([0.0] * n)
+    dus.extend([0.0] * n)
+    a_terms = [(i, -at[i]) for i in range(1, na1 + 1) if at[i] != 0.0]
+    t_terms = [(i, t_poly[i]) for i in range(1, nt + 1) if t_poly[i] != 0.0]
+    mt_terms = [(i, -c) for i, c in t_terms]
+    b_terms = [(k, c) for k, c in enumerate(bd) if c != 0.0]
+    out = [0.0] * n
+    for j in range(n):
+        p = nd + j
         d_new = 0.0
-        for i in range(1, nt + 1):
-            d_new -= t_poly[i] * dus[-i]
-        dus.append(d_new)
+        for i, c in mt_terms:
+            d_new += c * dus[p - i]
+        dus[p] = d_new
+        q = ny + j
         acc = 0.0
-        for i in range(1, na1 + 1):
-            acc -= at[i] * ys[-i]
-        for k in range(nbd + 1):
-            acc += bd[k] * dus[-1 - k]
-        ys.append(acc)
-        y = acc
-        for i in range(1, nt + 1):
-            y += t_poly[i] * ys[-1 - i]
-        out.append(y)
+        for i, c in a_terms:
+            acc += c * ys[q - i]
+        for k, c in b_terms:
+            acc += c * dus[p - k]
+        ys[q] = acc
+        for i, c in t_terms:
+            acc += c * ys[q - i]
+        out[j] = acc
     return out
 
 
