@@ -15,6 +15,7 @@ derivative ``2s/(u - u_min + eps_b)^3 + 2s/(u_max - u + eps_b)^3`` (eq. 25).
 from __future__ import annotations
 
 import math
+from operator import add as _add, mul as _mul
 
 import numpy as np
 from scipy.linalg import lapack
@@ -23,6 +24,7 @@ _getrf = lapack.dgetrf
 _getrs = lapack.dgetrs
 _potrf = lapack.dpotrf
 _potrs = lapack.dpotrs
+_gesv = lapack.dgesv
 
 
 class SolverError(ArithmeticError):
@@ -96,7 +98,7 @@ SMALL_NU = 10
 """Up to this control horizon the N-R loop runs on plain floats (numpy call overhead dominates there)."""
 LU_FLOATS_NU = 3
 """Up to this size the Hessian LU is :func:`ludcmp`/:func:`lubksb` on floats, above it LAPACK getrf/getrs."""
-MATVEC_FLOATS_NU = 6
+MATVEC_FLOATS_NU = 3
 """Up to this size ``Q U`` is a plain-float loop, above it one numpy product."""
 
 
@@ -245,6 +247,19 @@ class NewtonRaphson:
         self._Hdiag = np.lib.stride_tricks.as_strided(self._Hb, shape=(self.nu,), strides=((self.nu + 1) * self._Hb.itemsize,))
         self._Qd = np.diag(self.Q).copy()
         self._rowsum = [math.fsum(row) for row in self._Ql]
+        self._Qdl = self._Qd.tolist()
+        n = self.nu
+        self._lu_mode = n if n <= 2 else 3 if n <= LU_FLOATS_NU else 4
+        near = 1e-3 * width
+        self._near_hi = self.u_max - near
+        self._near_lo = self.u_min + near
+        self._dmax = 0.25 * width
+        # the curvature-limited distance of _place, (s/Q_ii)^(1/3) - eps_b, per input
+        self._pre: tuple | None = None  # barrier terms at the last crash point, see _solve_small
+        self._k = (self._Ql, self.Q, n, self.s, 2.0 * self.s, self.u_min, self.u_max, self.u_min - self.eps_b,
+                   self.u_max + self.eps_b, self.u_min + self.inner, self.u_max - self.inner, self.eps, self.floor,
+                   self.tau, self._Qdl, self._lu_mode, n > MATVEC_FLOATS_NU)
+        self._dcurv = [(self.s / q) ** (1.0 / 3.0) - self.eps_b if q > 0.0 else math.inf for q in self._Qdl]
 
     def interior(self, U: np.ndarray) -> np.ndarray:
         """Project ``U`` into the strict interior (for warm starts)."""
@@ -331,6 +346,16 @@ class NewtonRaphson:
                 break
         else:
             return list(U_unc)
+        # every input at one bound (the saturated phase) when the previous solution, else U*, says so
+        a = 0
+        if U_prev is not None and len(U_prev) == self.nu:
+            a = 1 if min(U_prev) > self._near_hi else -1 if max(U_prev) < self._near_lo else 0
+        if not a:
+            a = 1 if min(U_unc) > self.u_max else -1 if max(U_unc) < self.u_min else 0
+        if a:
+            U = self._place_all(c, a)
+            if U is not None:
+                return U
         try:
             U, ok = self.crash(c, U_unc, U_prev)
         except (ArithmeticError, ValueError):
@@ -371,16 +396,13 @@ class NewtonRaphson:
         Q = self._Ql
         umin = self.u_min
         umax = self.u_max
-        act = [1 if v > umax else -1 if v < umin else 0 for v in U_unc]
         if U_prev is not None and len(U_prev) == n:
-            near = 1e-3 * (umax - umin)
-            hi_n = umax - near
-            lo_n = umin + near
-            for i, v in enumerate(U_prev):
-                if v > hi_n:
-                    act[i] = 1
-                elif v < lo_n:
-                    act[i] = -1
+            hi_n = self._near_hi
+            lo_n = self._near_lo
+            act = [1 if w > hi_n else -1 if w < lo_n else 1 if v > umax else -1 if v < umin else 0
+                   for v, w in zip(U_unc, U_prev)]
+        else:
+            act = [1 if v > umax else -1 if v < umin else 0 for v in U_unc]
         ok = False
         L: list[list[float]] | None = None
         F: list[int] = []
@@ -440,6 +462,57 @@ class NewtonRaphson:
                 v = U[i]
                 U[i] = lo if v < lo else hi if v > hi else v
         return U, True
+
+    def _place_all(self, c: list[float], a: int) -> list[float] | None:
+        """The KKT test and :meth:`_place` when every input is active at one bound (``a = +1`` upper, ``-1`` lower).
+
+        The multipliers ``g = c + Q 1 u_bound`` come from the precomputed row sums of Q; if they all
+        have the right sign the bounded QP's solution is every input at that bound. The barrier terms
+        at the placed point (the first Newton iteration's) are kept for :meth:`_solve_small`. Returns
+        ``None`` when a multiplier has the wrong sign or is not finite (the general passes of
+        :meth:`crash` handle that).
+        """
+        s = self.s
+        s2 = 2.0 * s
+        eb = self.eps_b
+        lo_b = self.u_min - eb
+        hi_b = self.u_max + eb
+        dmin = self.inner
+        dmax = self._dmax
+        dz = dmax if s > 0.0 else self.margin
+        if a > 0:
+            ub = self.u_max
+            sg = -1.0
+        else:
+            ub = self.u_min
+            sg = 1.0
+        U = []
+        cb = []
+        h = []
+        hq = []
+        for ci, rs, qd, d1 in zip(c, self._rowsum, self._Qdl, self._dcurv):
+            m = sg * (ci + ub * rs)
+            if not 0.0 <= m < math.inf:
+                return None
+            if m > 0.0 and s > 0.0:
+                d = math.sqrt(s / m) - eb
+                if d1 < d and qd * (d + eb) > 0.1 * m:  # the curvature, not the multiplier, holds it
+                    d = d1
+                d = dmin if d < dmin else dmax if d > dmax else d
+            else:
+                d = dz
+            ui = ub + sg * d
+            U.append(ui)
+            ia = 1.0 / (ui - lo_b)
+            ib = 1.0 / (hi_b - ui)
+            a2 = ia * ia
+            b2 = ib * ib
+            cb.append(ci + s * (b2 - a2))
+            hi = s2 * (a2 * ia + b2 * ib)
+            h.append(hi)
+            hq.append(qd + hi)
+        self._pre = (U, list(U), c, list(c), cb, h, hq)
+        return U
 
     def _free_solve(self, L: list[list[float]], F: list[int], act: list[int], U: list[float], c: list[float]) -> None:
         """``U_F = -Q_FF^-1 (c_F + Q_FA U_A)`` in place."""
@@ -507,111 +580,156 @@ class NewtonRaphson:
         return 0.5 * quad + lin + self.s * bar
 
     def _solve_small(self, c: list[float], U0: list[float]) -> tuple[list[float], int, bool, float]:
-        # Plain floats; the LU is ludcmp/lubksb up to LU_FLOATS_NU, LAPACK getrf/getrs above. The cost at
-        # a trial point U + alpha dU needs Q(U + alpha dU) = QU - alpha (g + h dU), from the Newton system
-        # (Q + diag h) dU = -g itself, so only the gradient at each iterate costs a product with Q.
-        Q = self._Ql
-        n = self.nu
-        rn = range(n)
-        s = self.s
-        s2 = 2.0 * s
-        umin = self.u_min
-        umax = self.u_max
-        lo_b = umin - self.eps_b
-        hi_b = umax + self.eps_b
-        lo_i = umin + self.inner
-        hi_i = umax - self.inner
-        eps = self.eps
-        floor = self.floor
-        tau = self.tau
-        armijo = self.armijo
-        lapack_lu = n > LU_FLOATS_NU
-        U = [lo_i if v < lo_i else hi_i if v > hi_i else v for v in U0]
-        for v in U:
-            if v != v:  # NaN warm start
+        # Plain floats, loops fused: one pass for the barrier terms, one for the stop test, the step
+        # limit and the trial point at alpha = 1 together. The LU is unrolled for Nu <= 2, ludcmp/lubksb
+        # up to LU_FLOATS_NU, LAPACK getrf + getrs (one dgesv call) above. The cost at U + alpha dU needs
+        # Q(U + alpha dU) = QU + alpha (h p - g) with p = -dU, from the Newton system (Q + diag h) p = g
+        # itself, so only the gradient at each iterate costs a product with Q. When U0 is the crash
+        # point of :meth:`start_point`, its barrier terms were computed there.
+        (Q, Qa, n, s, s2, umin, umax, lo_b, hi_b, lo_i, hi_i, eps, floor, tau, Qd, mode, numpy_mv) = self._k
+        pre = self._pre
+        if pre is not None and U0 is pre[0] and U0 == pre[1] and c is pre[2] and c == pre[3]:
+            U = U0
+            cb, h, hq = pre[4], pre[5], pre[6]
+        else:
+            U = [lo_i if v < lo_i else hi_i if v > hi_i else v for v in U0]
+            chk = sum(U)
+            if chk != chk:  # NaN warm start (the clipped entries are finite otherwise)
                 U = [0.5 * (umin + umax)] * n
-                break
+            cb = None
+        self._pre = None
         phi = math.nan
         have_phi = False
         converged = False
         it = 0
         while it < self.max_iter:
             it += 1
-            if n > MATVEC_FLOATS_NU:
-                QU = self.Q.dot(U).tolist()
+            if numpy_mv:
+                QU = Qa.dot(U).tolist()
+            elif n == 1:
+                QU = [Q[0][0] * U[0]]
+            elif n == 2:
+                u0, u1 = U
+                QU = [Q[0][0] * u0 + Q[0][1] * u1, Q[1][0] * u0 + Q[1][1] * u1]
             else:
-                QU = [0.0] * n
-                for i in rn:
-                    qi = Q[i]
-                    acc = 0.0
-                    for k in rn:
-                        acc += qi[k] * U[k]
-                    QU[i] = acc
-            g = [0.0] * n
-            h = [0.0] * n
-            for i in rn:
-                ui = U[i]
-                a = 1.0 / (ui - lo_b)
-                b = 1.0 / (hi_b - ui)
-                a2 = a * a
-                b2 = b * b
-                g[i] = QU[i] + c[i] + s * (b2 - a2)
-                h[i] = s2 * (a2 * a + b2 * b)
-            if lapack_lu:
-                np.add(self._Qd, h, out=self._Hdiag)
-                lu, piv, info = _getrf(self._Hb)
+                QU = [sum(map(_mul, qi, U)) for qi in Q]
+            if cb is not None:
+                g = list(map(_add, QU, cb))
+                cb = None
+            else:
+                g = []
+                h = []
+                hq = []  # the Hessian's diagonal, Q_ii + h_i
+                for ui, qu, ci, qd in zip(U, QU, c, Qd):
+                    a = 1.0 / (ui - lo_b)
+                    b = 1.0 / (hi_b - ui)
+                    a2 = a * a
+                    b2 = b * b
+                    g.append(qu + (ci + s * (b2 - a2)))
+                    hi = s2 * (a2 * a + b2 * b)
+                    h.append(hi)
+                    hq.append(qd + hi)
+            # p = -dU, the solution of (Q + diag h) p = g
+            if mode == 1:
+                if hq[0] == 0.0:
+                    raise SolverError("Hessian is singular (zero pivot in column 0)")
+                p = [g[0] / hq[0]]
+            elif mode == 2:
+                p = self._lu2(hq, g)
+            elif mode == 3:
+                Hm = [row[:] for row in Q]
+                for i in range(n):
+                    Hm[i][i] = hq[i]
+                p = lubksb(Hm, ludcmp(Hm), g)
+            else:
+                self._Hdiag[:] = hq
+                _lu, _piv, x, info = _gesv(self._Hb, g)
                 if info != 0:
                     raise SolverError(f"Hessian is singular (getrf info={info})")
-                dU = (-_getrs(lu, piv, g)[0]).tolist()
-            else:
-                Hm = [row[:] for row in Q]
-                for i in rn:
-                    Hm[i][i] += h[i]
-                piv = ludcmp(Hm)
-                dU = lubksb(Hm, piv, [-v for v in g])
+                p = x.tolist()
             small = True
-            alpha = 1.0
-            for i in rn:
-                d = dU[i]
-                ui = U[i]
-                if small:
-                    a = ui if ui > 0.0 else -ui
-                    if (d if d > 0.0 else -d) > eps * (a if a > floor else floor):
-                        small = False
-                if d < 0.0:
-                    a = tau * (ui - umin) / -d
-                elif d > 0.0:
-                    a = tau * (umax - ui) / d
-                else:
-                    continue
-                if a < alpha:
-                    alpha = a
-            if not small and not have_phi:
-                phi = 0.0
-                for i in rn:
-                    ui = U[i]
-                    phi += ui * (0.5 * QU[i] + c[i]) + s * (1.0 / (ui - lo_b) + 1.0 / (hi_b - ui))
-            QdU = [-(g[i] + h[i] * dU[i]) for i in rn]
-            slope = 0.0
-            if not small:
-                for i in rn:
-                    slope += g[i] * dU[i]
-            for _ in range(self.max_backtracks):
-                Un = [0.0] * n
-                phin = 0.0
-                for i in rn:
-                    ui = U[i] + alpha * dU[i]
-                    Un[i] = ui
-                    phin += ui * (0.5 * (QU[i] + alpha * QdU[i]) + c[i]) + s * (1.0 / (ui - lo_b) + 1.0 / (hi_b - ui))
-                if small or phin <= phi + armijo * alpha * slope:
-                    break
-                alpha *= 0.5
+            r = 0.0  # largest step / distance to the bound it heads for
+            Un = []
+            phin = 0.0
+            try:
+                for d, ui, qu, gi, hi, ci in zip(p, U, QU, g, h, c):
+                    if d > 0.0:  # heading for u_min
+                        if small and d > eps * (ui if ui > floor else -ui if -ui > floor else floor):
+                            small = False
+                        a = d / (ui - umin)
+                        if a > r:
+                            r = a
+                    elif d < 0.0:
+                        if small and -d > eps * (ui if ui > floor else -ui if -ui > floor else floor):
+                            small = False
+                        a = -d / (umax - ui)
+                        if a > r:
+                            r = a
+                    un = ui - d
+                    Un.append(un)
+                    phin += un * (0.5 * (qu + (hi * d - gi)) + ci) + s * (1.0 / (un - lo_b) + 1.0 / (hi_b - un))
+            except ZeroDivisionError:  # the full step lands on a pole: outside the box, r > 1
+                small, r = self._step_test(p, U)
+                phin = math.nan
+            if r > tau or not small:
+                alpha = tau / r if r > tau else 1.0
+                if not small and not have_phi:
+                    phi = 0.0
+                    for ui, qu, ci in zip(U, QU, c):
+                        phi += ui * (0.5 * qu + ci) + s * (1.0 / (ui - lo_b) + 1.0 / (hi_b - ui))
+                slope = 0.0
+                if not small:
+                    for gi, d in zip(g, p):
+                        slope -= gi * d
+                    slope *= self.armijo
+                for k in range(self.max_backtracks):
+                    if k or alpha != 1.0 or phin != phin:
+                        Un = []
+                        phin = 0.0
+                        for d, ui, qu, gi, hi, ci in zip(p, U, QU, g, h, c):
+                            un = ui - alpha * d
+                            Un.append(un)
+                            phin += un * (0.5 * (qu + alpha * (hi * d - gi)) + ci) + s * (1.0 / (un - lo_b) + 1.0 / (hi_b - un))
+                    if small or phin <= phi + alpha * slope:
+                        break
+                    alpha *= 0.5
             U, phi = Un, phin
             have_phi = True
             if small:
                 converged = True
                 break
         return U, it, converged, phi
+
+    def _step_test(self, p: list[float], U: list[float]) -> tuple[bool, float]:
+        """Stop test ``|dU_i| <= eps max(|U_i|, floor)`` and the largest ``|dU_i|`` / distance to its bound."""
+        eps = self.eps
+        floor = self.floor
+        small = True
+        r = 0.0
+        for d, ui in zip(p, U):
+            if abs(d) > eps * max(abs(ui), floor):
+                small = False
+            if d > 0.0:
+                r = max(r, d / (ui - self.u_min))
+            elif d < 0.0:
+                r = max(r, -d / (self.u_max - ui))
+        return small, r
+
+    def _lu2(self, hq: list[float], g: list[float]) -> list[float]:
+        """``H p = g`` for Nu = 2, ``H`` = Q with the diagonal ``hq``: ludcmp/lubksb (partial pivoting) unrolled."""
+        (_q00, q01), (q10, _q11) = self._Ql
+        a00, a11 = hq
+        g0, g1 = g
+        if abs(q10) > abs(a00):  # row swap
+            a00, q01, q10, a11, g0, g1 = q10, a11, a00, q01, g1, g0
+        if a00 == 0.0:
+            raise SolverError("Hessian is singular (zero pivot in column 0)")
+        m = q10 / a00
+        u11 = a11 - m * q01
+        if u11 == 0.0:
+            raise SolverError("Hessian is singular (zero pivot in column 1)")
+        p1 = (g1 - m * g0) / u11
+        return [(g0 - q01 * p1) / a00, p1]
 
     def _solve_numpy(self, c: np.ndarray, U0: np.ndarray) -> tuple[np.ndarray, int, bool, float]:
         # The iteration of _solve_small with few numpy calls (each costs about as much as the
