@@ -415,22 +415,20 @@ class NewtonRaphson:
                 break
             seen.add(key)
             U = [umax if a > 0 else umin if a < 0 else 0.0 for a in act]
-            F = [i for i in range(n) if act[i] == 0]
+            F = [i for i, a in enumerate(act) if a == 0]
             if F:
                 L = cholesky_floats([[Q[i][j] for j in F] for i in F])
                 self._free_solve(L, F, act, U, c)
+                if not math.isfinite(sum(U)):
+                    break  # non-finite data: the start falls back to the projection below
             if not F and (min(act) == max(act)):
                 # every input at the same bound: g = c + Q 1 u_bound from the precomputed row sums
                 ub = U[0]
                 g = [ci + ub * r for ci, r in zip(c, self._rowsum)]
+            elif n > MATVEC_FLOATS_NU:
+                g = list(map(_add, self.Q.dot(U).tolist(), c))
             else:
-                g = []
-                for i in range(n):
-                    qi = Q[i]
-                    acc = c[i]
-                    for k in range(n):
-                        acc += qi[k] * U[k]
-                    g.append(acc)
+                g = [sum(map(_mul, qi, U), ci) for qi, ci in zip(Q, c)]
             changed = False
             for i in range(n):
                 a = act[i]
@@ -447,7 +445,7 @@ class NewtonRaphson:
             if not changed:
                 ok = True
                 break
-        if not U or not all(math.isfinite(v) for v in U) or not all(math.isfinite(v) for v in g):
+        if not U or not math.isfinite(sum(U) + sum(g)):
             return self._project(c, U_unc), False
         if not ok:
             # the last pass's point, clipped: a fair start, no better
@@ -479,53 +477,68 @@ class NewtonRaphson:
         hi_b = self.u_max + eb
         dmin = self.inner
         dmax = self._dmax
-        dz = dmax if s > 0.0 else self.margin
-        if a > 0:
-            ub = self.u_max
-            sg = -1.0
-        else:
-            ub = self.u_min
-            sg = 1.0
+        if not s > 0.0:
+            return None  # no central path: the general passes place the inputs at the margin
+        sqrt = math.sqrt
+        inf = math.inf
         U = []
         cb = []
         h = []
         hq = []
-        for ci, rs, qd, d1 in zip(c, self._rowsum, self._Qdl, self._dcurv):
-            m = sg * (ci + ub * rs)
-            if not 0.0 <= m < math.inf:
-                return None
-            if m > 0.0 and s > 0.0:
-                d = math.sqrt(s / m) - eb
-                if d1 < d and qd * (d + eb) > 0.1 * m:  # the curvature, not the multiplier, holds it
-                    d = d1
-                d = dmin if d < dmin else dmax if d > dmax else d
-            else:
-                d = dz
-            ui = ub + sg * d
-            U.append(ui)
-            ia = 1.0 / (ui - lo_b)
-            ib = 1.0 / (hi_b - ui)
-            a2 = ia * ia
-            b2 = ib * ib
-            cb.append(ci + s * (b2 - a2))
-            hi = s2 * (a2 * ia + b2 * ib)
-            h.append(hi)
-            hq.append(qd + hi)
+        # one loop per bound so that the sign is not a multiplication per input
+        if a > 0:
+            ub = self.u_max
+            for ci, rs, qd, d1 in zip(c, self._rowsum, self._Qdl, self._dcurv):
+                m = -(ci + ub * rs)
+                if not 0.0 <= m < inf:
+                    return None
+                if m > 0.0:
+                    d = sqrt(s / m) - eb
+                    if d1 < d and qd * (d + eb) > 0.1 * m:  # the curvature, not the multiplier, holds it
+                        d = d1
+                    ui = ub - (dmin if d < dmin else dmax if d > dmax else d)
+                else:
+                    ui = ub - dmax
+                U.append(ui)
+                ia = 1.0 / (ui - lo_b)
+                ib = 1.0 / (hi_b - ui)
+                a2 = ia * ia
+                b2 = ib * ib
+                cb.append(ci + s * (b2 - a2))
+                hi = s2 * (a2 * ia + b2 * ib)
+                h.append(hi)
+                hq.append(qd + hi)
+        else:
+            ub = self.u_min
+            for ci, rs, qd, d1 in zip(c, self._rowsum, self._Qdl, self._dcurv):
+                m = ci + ub * rs
+                if not 0.0 <= m < inf:
+                    return None
+                if m > 0.0:
+                    d = sqrt(s / m) - eb
+                    if d1 < d and qd * (d + eb) > 0.1 * m:
+                        d = d1
+                    ui = ub + (dmin if d < dmin else dmax if d > dmax else d)
+                else:
+                    ui = ub + dmax
+                U.append(ui)
+                ia = 1.0 / (ui - lo_b)
+                ib = 1.0 / (hi_b - ui)
+                a2 = ia * ia
+                b2 = ib * ib
+                cb.append(ci + s * (b2 - a2))
+                hi = s2 * (a2 * ia + b2 * ib)
+                h.append(hi)
+                hq.append(qd + hi)
         self._pre = (U, list(U), c, list(c), cb, h, hq)
         return U
 
     def _free_solve(self, L: list[list[float]], F: list[int], act: list[int], U: list[float], c: list[float]) -> None:
         """``U_F = -Q_FF^-1 (c_F + Q_FA U_A)`` in place."""
         Q = self._Ql
-        A = [j for j in range(self.nu) if act[j] != 0]
-        rhs = []
         for i in F:
-            qi = Q[i]
-            acc = c[i]
-            for j in A:
-                acc += qi[j] * U[j]
-            rhs.append(-acc)
-        x = cholesky_solve_floats(L, rhs)
+            U[i] = 0.0  # so that the full row products are the products with U_A
+        x = cholesky_solve_floats(L, [-sum(map(_mul, Q[i], U), c[i]) for i in F])
         for k, i in enumerate(F):
             U[i] = x[k]
 
@@ -533,21 +546,18 @@ class NewtonRaphson:
         """Move the active inputs from their bounds onto the barrier's central path (in place)."""
         s = self.s
         eb = self.eps_b
-        Q = self._Ql
+        Qd = self._Qdl
+        dc = self._dcurv
         dmin = self.inner
-        dmax = 0.25 * (self.u_max - self.u_min)
-        for i in range(self.nu):
-            a = act[i]
+        dmax = self._dmax
+        for i, a in enumerate(act):
             if a == 0:
                 continue
             if s > 0.0:
                 m = -g[i] if a > 0 else g[i]
-                q = Q[i][i]
                 d = math.sqrt(s / m) - eb if m > 0.0 else dmax
-                if q > 0.0 and q * (d + eb) > 0.1 * m:  # the curvature, not the multiplier, holds it
-                    d1 = (s / q) ** (1.0 / 3.0) - eb
-                    if d1 < d:
-                        d = d1
+                if Qd[i] > 0.0 and Qd[i] * (d + eb) > 0.1 * m and dc[i] < d:  # the curvature, not the multiplier, holds it
+                    d = dc[i]
             else:
                 d = self.margin
             d = dmin if d < dmin else dmax if d > dmax else d
@@ -587,6 +597,7 @@ class NewtonRaphson:
         # itself, so only the gradient at each iterate costs a product with Q. When U0 is the crash
         # point of :meth:`start_point`, its barrier terms were computed there.
         (Q, Qa, n, s, s2, umin, umax, lo_b, hi_b, lo_i, hi_i, eps, floor, tau, Qd, mode, numpy_mv) = self._k
+        lim = eps * floor
         pre = self._pre
         if pre is not None and U0 is pre[0] and U0 == pre[1] and c is pre[2] and c == pre[3]:
             U = U0
@@ -650,24 +661,26 @@ class NewtonRaphson:
             small = True
             r = 0.0  # largest step / distance to the bound it heads for
             Un = []
-            phin = 0.0
+            quad = 0.0
+            bar = 0.0
             try:
                 for d, ui, qu, gi, hi, ci in zip(p, U, QU, g, h, c):
+                    # |dU_i| > eps max(|U_i|, floor) as two tests, the first one cheap
                     if d > 0.0:  # heading for u_min
-                        if small and d > eps * (ui if ui > floor else -ui if -ui > floor else floor):
+                        if d > lim and d > eps * (ui if ui > 0.0 else -ui):
                             small = False
-                        a = d / (ui - umin)
-                        if a > r:
-                            r = a
+                        if d > tau * (ui - umin):
+                            r = max(r, d / (ui - umin))
                     elif d < 0.0:
-                        if small and -d > eps * (ui if ui > floor else -ui if -ui > floor else floor):
+                        if -d > lim and -d > eps * (ui if ui > 0.0 else -ui):
                             small = False
-                        a = -d / (umax - ui)
-                        if a > r:
-                            r = a
+                        if -d > tau * (umax - ui):
+                            r = max(r, -d / (umax - ui))
                     un = ui - d
                     Un.append(un)
-                    phin += un * (0.5 * (qu + (hi * d - gi)) + ci) + s * (1.0 / (un - lo_b) + 1.0 / (hi_b - un))
+                    quad += un * (0.5 * (qu + (hi * d - gi)) + ci)
+                    bar += 1.0 / (un - lo_b) + 1.0 / (hi_b - un)
+                phin = quad + s * bar
             except ZeroDivisionError:  # the full step lands on a pole: outside the box, r > 1
                 small, r = self._step_test(p, U)
                 phin = math.nan
