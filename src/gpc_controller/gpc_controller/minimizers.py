@@ -15,7 +15,7 @@ derivative ``2s/(u - u_min + eps_b)^3 + 2s/(u_max - u + eps_b)^3`` (eq. 25).
 from __future__ import annotations
 
 import math
-from operator import add as _add, mul as _mul
+from operator import add as _add, mul as _mul, sub as _sub
 
 import numpy as np
 from scipy.linalg import lapack
@@ -255,6 +255,8 @@ class NewtonRaphson:
         self._near_lo = self.u_min + near
         self._dmax = 0.25 * width
         # the curvature-limited distance of _place, (s/Q_ii)^(1/3) - eps_b, per input
+        self._urs_hi = [self.u_max * r for r in self._rowsum]  # Q 1 u_max
+        self._urs_lo = [self.u_min * r for r in self._rowsum]
         self._pre: tuple | None = None  # barrier terms at the last crash point, see _solve_small
         self._k = (self._Ql, self.Q, n, self.s, 2.0 * self.s, self.u_min, self.u_max, self.u_min - self.eps_b,
                    self.u_max + self.eps_b, self.u_min + self.inner, self.u_max - self.inner, self.eps, self.floor,
@@ -396,11 +398,12 @@ class NewtonRaphson:
         Q = self._Ql
         umin = self.u_min
         umax = self.u_max
-        if U_prev is not None and len(U_prev) == n:
-            hi_n = self._near_hi
-            lo_n = self._near_lo
-            act = [1 if w > hi_n else -1 if w < lo_n else 1 if v > umax else -1 if v < umin else 0
-                   for v, w in zip(U_unc, U_prev)]
+        hi_n = self._near_hi
+        lo_n = self._near_lo
+        if U_prev is not None and len(U_prev) == n and (max(U_prev) > hi_n or min(U_prev) < lo_n):
+            # the previous solution had inputs at a bound: its active set (the other inputs free) is
+            # the better guess; U* far outside the box says little about which inputs are free
+            act = [1 if w > hi_n else -1 if w < lo_n else 0 for w in U_prev]
         else:
             act = [1 if v > umax else -1 if v < umin else 0 for v in U_unc]
         ok = False
@@ -464,73 +467,87 @@ class NewtonRaphson:
     def _place_all(self, c: list[float], a: int) -> list[float] | None:
         """The KKT test and :meth:`_place` when every input is active at one bound (``a = +1`` upper, ``-1`` lower).
 
-        The multipliers ``g = c + Q 1 u_bound`` come from the precomputed row sums of Q; if they all
-        have the right sign the bounded QP's solution is every input at that bound. The barrier terms
-        at the placed point (the first Newton iteration's) are kept for :meth:`_solve_small`. Returns
-        ``None`` when a multiplier has the wrong sign or is not finite (the general passes of
-        :meth:`crash` handle that).
+        The multipliers ``t = c + Q 1 u_b`` come from the precomputed row sums of Q; if they all
+        have the right sign the bounded QP's solution is every input at the bound ``u_b``. The inputs
+        are then placed at ``U = u_b 1 + delta`` on the barrier's central path, and the terms of the
+        first Newton iteration there are kept for :meth:`_solve_small`: the barrier terms and the
+        right-hand side ``r = h delta - (t + b')`` of the Newton system written for the new point,
+        ``(Q + diag h) y = r``, ``U_new - u_b 1 = y`` (the gradient ``Q U + c + b'`` is
+        ``Q 1 u_b + Q delta + c + b'``, and ``(Q + diag h)(delta - y)`` equals it). Returns ``None``
+        when a multiplier has the wrong sign or is not finite (the general passes of :meth:`crash`
+        handle that).
         """
         s = self.s
+        if not s > 0.0:
+            return None  # no central path: the general passes place the inputs at the margin
         s2 = 2.0 * s
         eb = self.eps_b
         lo_b = self.u_min - eb
         hi_b = self.u_max + eb
         dmin = self.inner
         dmax = self._dmax
-        if not s > 0.0:
-            return None  # no central path: the general passes place the inputs at the margin
         sqrt = math.sqrt
         inf = math.inf
         U = []
+        delta = []
         cb = []
         h = []
         hq = []
+        rhs = []
         # one loop per bound so that the sign is not a multiplication per input
         if a > 0:
             ub = self.u_max
-            for ci, rs, qd, d1 in zip(c, self._rowsum, self._Qdl, self._dcurv):
-                m = -(ci + ub * rs)
-                if not 0.0 <= m < inf:
+            for ci, urs, qd, d1 in zip(c, self._urs_hi, self._Qdl, self._dcurv):
+                t = ci + urs
+                if not -inf < t <= 0.0:
                     return None
-                if m > 0.0:
-                    d = sqrt(s / m) - eb
-                    if d1 < d and qd * (d + eb) > 0.1 * m:  # the curvature, not the multiplier, holds it
+                if t < 0.0:
+                    d = sqrt(-s / t) - eb
+                    if d1 < d and qd * (d + eb) > -0.1 * t:  # the curvature, not the multiplier, holds it
                         d = d1
                     ui = ub - (dmin if d < dmin else dmax if d > dmax else d)
                 else:
                     ui = ub - dmax
                 U.append(ui)
+                dl = ui - ub  # exact (Sterbenz)
+                delta.append(dl)
                 ia = 1.0 / (ui - lo_b)
                 ib = 1.0 / (hi_b - ui)
                 a2 = ia * ia
                 b2 = ib * ib
-                cb.append(ci + s * (b2 - a2))
+                bg = s * (b2 - a2)
+                cb.append(ci + bg)
                 hi = s2 * (a2 * ia + b2 * ib)
                 h.append(hi)
                 hq.append(qd + hi)
+                rhs.append(hi * dl - (t + bg))
         else:
             ub = self.u_min
-            for ci, rs, qd, d1 in zip(c, self._rowsum, self._Qdl, self._dcurv):
-                m = ci + ub * rs
-                if not 0.0 <= m < inf:
+            for ci, urs, qd, d1 in zip(c, self._urs_lo, self._Qdl, self._dcurv):
+                t = ci + urs
+                if not 0.0 <= t < inf:
                     return None
-                if m > 0.0:
-                    d = sqrt(s / m) - eb
-                    if d1 < d and qd * (d + eb) > 0.1 * m:
+                if t > 0.0:
+                    d = sqrt(s / t) - eb
+                    if d1 < d and qd * (d + eb) > 0.1 * t:
                         d = d1
                     ui = ub + (dmin if d < dmin else dmax if d > dmax else d)
                 else:
                     ui = ub + dmax
                 U.append(ui)
+                dl = ui - ub
+                delta.append(dl)
                 ia = 1.0 / (ui - lo_b)
                 ib = 1.0 / (hi_b - ui)
                 a2 = ia * ia
                 b2 = ib * ib
-                cb.append(ci + s * (b2 - a2))
+                bg = s * (b2 - a2)
+                cb.append(ci + bg)
                 hi = s2 * (a2 * ia + b2 * ib)
                 h.append(hi)
                 hq.append(qd + hi)
-        self._pre = (U, list(U), c, list(c), cb, h, hq)
+                rhs.append(hi * dl - (t + bg))
+        self._pre = (U, list(U), c, list(c), cb, h, hq, rhs, delta, ub)
         return U
 
     def _free_solve(self, L: list[list[float]], F: list[int], act: list[int], U: list[float], c: list[float]) -> None:
@@ -589,46 +606,87 @@ class NewtonRaphson:
             bar += a + b
         return 0.5 * quad + lin + self.s * bar
 
+    def _hsolve(self, hq: list[float], b: list[float]) -> list[float]:
+        """Solve ``H x = b``, ``H`` = Q with the diagonal ``hq`` (eq. 21's Hessian): LU with partial pivoting.
+
+        Nu = 1, 2 unrolled, ludcmp/lubksb up to LU_FLOATS_NU, LAPACK dgesv (getrf + getrs) above.
+        """
+        mode = self._lu_mode
+        if mode == 1:
+            if hq[0] == 0.0:
+                raise SolverError("Hessian is singular (zero pivot in column 0)")
+            return [b[0] / hq[0]]
+        if mode == 2:
+            (_q00, q01), (q10, _q11) = self._Ql
+            a00, a11 = hq
+            b0, b1 = b
+            if abs(q10) > abs(a00):  # row swap
+                a00, q01, q10, a11, b0, b1 = q10, a11, a00, q01, b1, b0
+            if a00 == 0.0:
+                raise SolverError("Hessian is singular (zero pivot in column 0)")
+            m = q10 / a00
+            u11 = a11 - m * q01
+            if u11 == 0.0:
+                raise SolverError("Hessian is singular (zero pivot in column 1)")
+            x1 = (b1 - m * b0) / u11
+            return [(b0 - q01 * x1) / a00, x1]
+        if mode == 3:
+            Hm = [row[:] for row in self._Ql]
+            for i, v in enumerate(hq):
+                Hm[i][i] = v
+            return lubksb(Hm, ludcmp(Hm), b)
+        self._Hdiag[:] = hq
+        _lu, _piv, x, info = _gesv(self._Hb, b)
+        if info != 0:
+            raise SolverError(f"Hessian is singular (getrf info={info})")
+        return x.tolist()
+
     def _solve_small(self, c: list[float], U0: list[float]) -> tuple[list[float], int, bool, float]:
         # Plain floats, loops fused: one pass for the barrier terms, one for the stop test, the step
-        # limit and the trial point at alpha = 1 together. The LU is unrolled for Nu <= 2, ludcmp/lubksb
-        # up to LU_FLOATS_NU, LAPACK getrf + getrs (one dgesv call) above. The cost at U + alpha dU needs
-        # Q(U + alpha dU) = QU + alpha (h p - g) with p = -dU, from the Newton system (Q + diag h) p = g
-        # itself, so only the gradient at each iterate costs a product with Q. When U0 is the crash
-        # point of :meth:`start_point`, its barrier terms were computed there.
+        # limit and the trial point at alpha = 1 together. With p = -dU the solution of
+        # (Q + diag h) p = g, the cost at U + alpha dU needs Q(U + alpha dU) = QU + alpha (h p - g)
+        # (at alpha = 1: h p - cb, cb = c + barrier gradient), from the Newton system itself, so only
+        # the gradient at each iterate costs a product with Q. When U0 is the crash point of
+        # :meth:`start_point` (all inputs at one bound), the first iteration's terms were computed
+        # there (see :meth:`_place_all`) and no product with Q is needed.
         (Q, Qa, n, s, s2, umin, umax, lo_b, hi_b, lo_i, hi_i, eps, floor, tau, Qd, mode, numpy_mv) = self._k
         lim = eps * floor
         pre = self._pre
+        self._pre = None
+        rhs = None
         if pre is not None and U0 is pre[0] and U0 == pre[1] and c is pre[2] and c == pre[3]:
             U = U0
-            cb, h, hq = pre[4], pre[5], pre[6]
+            cb, h, hq, rhs, delta = pre[4:9]
         else:
             U = [lo_i if v < lo_i else hi_i if v > hi_i else v for v in U0]
             chk = sum(U)
             if chk != chk:  # NaN warm start (the clipped entries are finite otherwise)
                 U = [0.5 * (umin + umax)] * n
-            cb = None
-        self._pre = None
         phi = math.nan
         have_phi = False
         converged = False
         it = 0
         while it < self.max_iter:
             it += 1
-            if numpy_mv:
-                QU = Qa.dot(U).tolist()
-            elif n == 1:
-                QU = [Q[0][0] * U[0]]
-            elif n == 2:
-                u0, u1 = U
-                QU = [Q[0][0] * u0 + Q[0][1] * u1, Q[1][0] * u0 + Q[1][1] * u1]
+            if rhs is not None:
+                if mode == 4:
+                    self._Hdiag[:] = hq
+                    _lu, _piv, y, info = _gesv(self._Hb, rhs)
+                    if info != 0:
+                        raise SolverError(f"Hessian is singular (getrf info={info})")
+                    p = list(map(_sub, delta, y.tolist()))
+                else:
+                    p = list(map(_sub, delta, self._hsolve(hq, rhs)))
+                rhs = QU = g = None
             else:
-                QU = [sum(map(_mul, qi, U)) for qi in Q]
-            if cb is not None:
-                g = list(map(_add, QU, cb))
-                cb = None
-            else:
+                if numpy_mv:
+                    QU = Qa.dot(U).tolist()
+                elif n == 1:
+                    QU = [Q[0][0] * U[0]]
+                else:
+                    QU = [sum(map(_mul, qi, U)) for qi in Q]
                 g = []
+                cb = []
                 h = []
                 hq = []  # the Hessian's diagonal, Q_ii + h_i
                 for ui, qu, ci, qd in zip(U, QU, c, Qd):
@@ -636,35 +694,20 @@ class NewtonRaphson:
                     b = 1.0 / (hi_b - ui)
                     a2 = a * a
                     b2 = b * b
-                    g.append(qu + (ci + s * (b2 - a2)))
+                    cbi = ci + s * (b2 - a2)
+                    cb.append(cbi)
+                    g.append(qu + cbi)
                     hi = s2 * (a2 * a + b2 * b)
                     h.append(hi)
                     hq.append(qd + hi)
-            # p = -dU, the solution of (Q + diag h) p = g
-            if mode == 1:
-                if hq[0] == 0.0:
-                    raise SolverError("Hessian is singular (zero pivot in column 0)")
-                p = [g[0] / hq[0]]
-            elif mode == 2:
-                p = self._lu2(hq, g)
-            elif mode == 3:
-                Hm = [row[:] for row in Q]
-                for i in range(n):
-                    Hm[i][i] = hq[i]
-                p = lubksb(Hm, ludcmp(Hm), g)
-            else:
-                self._Hdiag[:] = hq
-                _lu, _piv, x, info = _gesv(self._Hb, g)
-                if info != 0:
-                    raise SolverError(f"Hessian is singular (getrf info={info})")
-                p = x.tolist()
+                p = self._hsolve(hq, g)
             small = True
             r = 0.0  # largest step / distance to the bound it heads for
             Un = []
             quad = 0.0
             bar = 0.0
             try:
-                for d, ui, qu, gi, hi, ci in zip(p, U, QU, g, h, c):
+                for d, ui, hi, cbi, ci in zip(p, U, h, cb, c):
                     # |dU_i| > eps max(|U_i|, floor) as two tests, the first one cheap
                     if d > 0.0:  # heading for u_min
                         if d > lim and d > eps * (ui if ui > 0.0 else -ui):
@@ -678,13 +721,16 @@ class NewtonRaphson:
                             r = max(r, -d / (umax - ui))
                     un = ui - d
                     Un.append(un)
-                    quad += un * (0.5 * (qu + (hi * d - gi)) + ci)
+                    quad += un * (0.5 * (hi * d - cbi) + ci)
                     bar += 1.0 / (un - lo_b) + 1.0 / (hi_b - un)
                 phin = quad + s * bar
             except ZeroDivisionError:  # the full step lands on a pole: outside the box, r > 1
                 small, r = self._step_test(p, U)
                 phin = math.nan
             if r > tau or not small:
+                if QU is None:
+                    QU = Qa.dot(U).tolist()
+                    g = list(map(_add, QU, cb))
                 alpha = tau / r if r > tau else 1.0
                 if not small and not have_phi:
                     phi = 0.0
@@ -727,22 +773,6 @@ class NewtonRaphson:
             elif d < 0.0:
                 r = max(r, -d / (self.u_max - ui))
         return small, r
-
-    def _lu2(self, hq: list[float], g: list[float]) -> list[float]:
-        """``H p = g`` for Nu = 2, ``H`` = Q with the diagonal ``hq``: ludcmp/lubksb (partial pivoting) unrolled."""
-        (_q00, q01), (q10, _q11) = self._Ql
-        a00, a11 = hq
-        g0, g1 = g
-        if abs(q10) > abs(a00):  # row swap
-            a00, q01, q10, a11, g0, g1 = q10, a11, a00, q01, g1, g0
-        if a00 == 0.0:
-            raise SolverError("Hessian is singular (zero pivot in column 0)")
-        m = q10 / a00
-        u11 = a11 - m * q01
-        if u11 == 0.0:
-            raise SolverError("Hessian is singular (zero pivot in column 1)")
-        p1 = (g1 - m * g0) / u11
-        return [(g0 - q01 * p1) / a00, p1]
 
     def _solve_numpy(self, c: np.ndarray, U0: np.ndarray) -> tuple[np.ndarray, int, bool, float]:
         # The iteration of _solve_small with few numpy calls (each costs about as much as the
