@@ -122,3 +122,55 @@ def test_nonfinite_data_give_a_finite_start_and_no_silent_result(bad: float) -> 
         return
     # the controller falls back to the clipped analytic law on a non-finite result
     assert not conv or not math.isfinite(phi) or not all(math.isfinite(u) for u in U)
+
+
+@pytest.mark.parametrize(("nu", "seed"), CASES)
+@pytest.mark.parametrize("start", ["zero", "upper", "lower"])
+def test_primal_active_set_fallback_solves_the_bounded_qp(nu: int, seed: int, start: str) -> None:
+    nr, c, _U_star = _problem(nu, seed)
+    ref = _bounded_qp(nr.Q, c)
+    x0 = {"zero": [0.0] * nu, "upper": [U_MAX] * nu, "lower": [U_MIN] * nu}[start]
+    res = nr._primal_active_set(c.tolist(), x0)
+    assert res is not None
+    act, U, g, _F, _L = res
+    np.testing.assert_allclose(U, ref, atol=1e-9)
+    for a, gi in zip(act, g):  # KKT: multipliers of the fixed inputs have the right sign
+        assert (a == 0) or (a > 0 and gi <= 0.0) or (a < 0 and gi >= 0.0)
+
+
+@pytest.mark.parametrize("nu", [1, 2, 3, 5, 10])
+@pytest.mark.parametrize("bound", [U_MIN, U_MAX])
+def test_crash_point_terms_give_the_same_newton_iteration(nu: int, bound: float) -> None:
+    # every input at one bound: the first iteration uses the terms computed by start_point (no product
+    # with Q); from a copy of the same point it computes them itself. Both are eq. (21) at that point.
+    nr, _c, _ = _problem(nu, 3)
+    U_star = np.full(nu, bound + (5.0 if bound > 0 else -5.0))
+    c = (-nr.Q @ U_star).tolist()
+    U0 = nr.start_point(c, U_star.tolist(), [bound] * nu)
+    assert nr._pre is not None and nr._pre[0] is U0
+    a = nr.solve_floats(c, U0)
+    b = nr.solve_floats(c, list(U0))
+    assert a[1] == b[1] and a[2] and b[2]
+    np.testing.assert_allclose(a[0], b[0], rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(a[3], b[3], rtol=1e-12)
+    np.testing.assert_allclose(a[0], _bounded_qp(nr.Q, np.array(c)), atol=TOL)
+
+
+def test_active_set_transition_needs_few_newton_iterations() -> None:
+    # Closed loop, Nu = 10, N2 = 100, +-20 N m (as in bench/bench_gpc.py): where the bang-bang input
+    # reverses, the primal-dual passes cycle; the primal fallback still gives the optimal active set.
+    from gpc_controller.controller import GPCConfig, JointGPC
+    from gpc_controller.nominal import nominal_joint_model
+
+    a, b = nominal_joint_model(1.0, 1e-3)
+    ctl = JointGPC(GPCConfig(N1=1, N2=100, Nu=10, lam=1e-8, a=a, b=b, u_min=-20.0, u_max=20.0, nr_s=1e-12, mode="nr"))
+    q = v = 0.0
+    yr = np.full(100, 0.5)
+    iters = []
+    for _ in range(500):
+        st = ctl.step(q, yr)
+        assert st.converged and not st.fallback
+        iters.append(st.iterations)
+        v += st.u_nm * 1e-3
+        q += v * 1e-3
+    assert max(iters) <= 6

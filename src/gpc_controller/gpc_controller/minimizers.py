@@ -221,7 +221,9 @@ class NewtonRaphson:
     armijo = 1e-4
     max_backtracks = 40
     crash_max = 12
-    """Cap on the active-set passes of :meth:`start_point` (each one reduced solve)."""
+    """Cap on the primal-dual active-set passes of :meth:`crash` (each one reduced solve)."""
+    primal_max = 4
+    """Cap on the passes of the primal active-set fallback, :meth:`_primal_active_set`, per input."""
 
     def __init__(self, Q: np.ndarray, u_min: float, u_max: float, s: float, eps_b: float,
                  eps: float, floor: float, max_iter: int) -> None:
@@ -258,6 +260,8 @@ class NewtonRaphson:
         self._urs_hi = [self.u_max * r for r in self._rowsum]  # Q 1 u_max
         self._urs_lo = [self.u_min * r for r in self._rowsum]
         self._pre: tuple | None = None  # barrier terms at the last crash point, see _solve_small
+        if self.small:
+            self.solve_floats = self._solve_small  # type: ignore[method-assign]  # one call less per step
         self._k = (self._Ql, self.Q, n, self.s, 2.0 * self.s, self.u_min, self.u_max, self.u_min - self.eps_b,
                    self.u_max + self.eps_b, self.u_min + self.inner, self.u_max - self.inner, self.eps, self.floor,
                    self.tau, self._Qdl, self._lu_mode, n > MATVEC_FLOATS_NU)
@@ -451,8 +455,14 @@ class NewtonRaphson:
         if not U or not math.isfinite(sum(U) + sum(g)):
             return self._project(c, U_unc), False
         if not ok:
-            # the last pass's point, clipped: a fair start, no better
-            return self._project(c, U), False
+            # the primal-dual passes cycled or ran out: the (slower, monotone) primal active-set
+            # method from the previous solution, or from the last pass's point
+            x0 = U_prev if U_prev is not None and len(U_prev) == n and math.isfinite(sum(U_prev)) else U
+            res = self._primal_active_set(c, x0)
+            if res is None:
+                # the last pass's point, clipped: a fair start, no better
+                return self._project(c, U), False
+            act, U, g, F, L = res
         self._place(act, U, g)
         if F:
             assert L is not None
@@ -463,6 +473,69 @@ class NewtonRaphson:
                 v = U[i]
                 U[i] = lo if v < lo else hi if v > hi else v
         return U, True
+
+    def _primal_active_set(self, c: list[float], x0: list[float]) -> tuple[list[int], list[float], list[float], list[int], list[list[float]] | None] | None:
+        """Primal active-set method on ``min 1/2 U'QU + c'U, u_min <= U <= u_max`` from ``x0`` (clipped).
+
+        Each pass minimises over the free inputs (Cholesky of ``Q_FF``) and moves towards that point
+        until an input meets a bound (which is then fixed), or, at the subspace optimum, frees the
+        fixed input whose multiplier ``g_i = (QU + c)_i`` has the most wrong sign. The cost decreases
+        monotonically, so unlike the primal-dual passes of :meth:`crash` it does not cycle; it changes
+        one input per pass. Returns ``act, U, g, F, L`` (as in :meth:`crash`) or ``None`` after
+        :attr:`primal_max` passes or on non-finite data.
+        """
+        n = self.nu
+        Q = self._Ql
+        umin = self.u_min
+        umax = self.u_max
+        x = [umin if v < umin else umax if v > umax else v for v in x0]
+        act = [1 if v >= umax else -1 if v <= umin else 0 for v in x]
+        L: list[list[float]] | None = None
+        for _ in range(self.primal_max * n):
+            F = [i for i, a in enumerate(act) if a == 0]
+            L = None
+            if F:
+                L = cholesky_floats([[Q[i][j] for j in F] for i in F])
+                xs = list(x)
+                self._free_solve(L, F, act, xs, c)
+                if not math.isfinite(sum(xs)):
+                    return None
+                alpha = 1.0
+                block = -1
+                for i in F:
+                    d = xs[i] - x[i]
+                    if d > 0.0 and xs[i] > umax:
+                        t = (umax - x[i]) / d
+                        if t < alpha:
+                            alpha, block = t, i
+                    elif d < 0.0 and xs[i] < umin:
+                        t = (umin - x[i]) / d
+                        if t < alpha:
+                            alpha, block = t, i
+                if block >= 0:
+                    for i in F:
+                        x[i] += alpha * (xs[i] - x[i])
+                    act[block] = 1 if xs[block] > umax else -1
+                    x[block] = umax if act[block] > 0 else umin
+                    continue
+                for i in F:
+                    x[i] = xs[i]
+            if n > MATVEC_FLOATS_NU:
+                g = list(map(_add, self.Q.dot(x).tolist(), c))
+            else:
+                g = [sum(map(_mul, qi, x), ci) for qi, ci in zip(Q, c)]
+            if not math.isfinite(sum(g)):
+                return None
+            worst = 0.0
+            wi = -1
+            for i, a in enumerate(act):
+                v = g[i] if a > 0 else -g[i] if a < 0 else 0.0
+                if v > worst:
+                    worst, wi = v, i
+            if wi < 0:
+                return act, x, g, F, L
+            act[wi] = 0
+        return None
 
     def _place_all(self, c: list[float], a: int) -> list[float] | None:
         """The KKT test and :meth:`_place` when every input is active at one bound (``a = +1`` upper, ``-1`` lower).
