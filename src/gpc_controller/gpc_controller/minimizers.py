@@ -25,6 +25,8 @@ _getrs = lapack.dgetrs
 _potrf = lapack.dpotrf
 _potrs = lapack.dpotrs
 _gesv = lapack.dgesv
+_sqrt = math.sqrt
+_inf = math.inf
 
 
 class SolverError(ArithmeticError):
@@ -97,7 +99,7 @@ def analytic_increments(G: np.ndarray, lam: np.ndarray, f: np.ndarray, w: np.nda
 SMALL_NU = 10
 """Up to this control horizon the N-R loop runs on plain floats (numpy call overhead dominates there)."""
 LU_FLOATS_NU = 3
-"""Up to this size the Hessian LU is :func:`ludcmp`/:func:`lubksb` on floats, above it LAPACK getrf/getrs."""
+"""Up to this size the Hessian LU is on floats (unrolled for 1-2, else :func:`ludcmp`/:func:`lubksb`), above it LAPACK dgesv."""
 MATVEC_FLOATS_NU = 3
 """Up to this size ``Q U`` is a plain-float loop, above it one numpy product."""
 
@@ -196,8 +198,10 @@ def cholesky_solve_floats(L: list[list[float]], b: list[float]) -> list[float]:
 class NewtonRaphson:
     """Damped Newton-Raphson on ``1/2 U'QU + c'U + barrier(U)`` (eqs. 20-25), LU solves.
 
-    The LU is LAPACK getrf/getrs, or for ``Nu <= SMALL_NU`` the same algorithm on plain floats
-    (:func:`ludcmp`/:func:`lubksb`).
+    The LU (partial pivoting) is LAPACK getrf/getrs (the numpy path, :meth:`solve` above ``SMALL_NU``);
+    on the plain-float path (``Nu <= SMALL_NU``, the controller's) it is unrolled for ``Nu <= 2``,
+    :func:`ludcmp`/:func:`lubksb` up to ``LU_FLOATS_NU`` and LAPACK dgesv (getrf then getrs, one
+    call) above. The instance's parameters are fixed at construction (constants are precomputed).
 
     Every iterate stays strictly inside ``(u_min, u_max)``: the Newton step is shortened to a fraction
     ``tau`` of the distance to the box, then backtracked (Armijo) on the cost. Stop rule:
@@ -259,12 +263,16 @@ class NewtonRaphson:
         # the curvature-limited distance of _place, (s/Q_ii)^(1/3) - eps_b, per input
         self._urs_hi = [self.u_max * r for r in self._rowsum]  # Q 1 u_max
         self._urs_lo = [self.u_min * r for r in self._rowsum]
+        self._lo_m = self.u_min + self.margin
+        self._hi_m = self.u_max - self.margin
+        self._pk = (self.s, 2.0 * self.s, self.eps_b, self.u_min - self.eps_b, self.u_max + self.eps_b,
+                    self.inner, self._dmax)
         self._pre: tuple | None = None  # barrier terms at the last crash point, see _solve_small
         if self.small:
             self.solve_floats = self._solve_small  # type: ignore[method-assign]  # one call less per step
         self._k = (self._Ql, self.Q, n, self.s, 2.0 * self.s, self.u_min, self.u_max, self.u_min - self.eps_b,
                    self.u_max + self.eps_b, self.u_min + self.inner, self.u_max - self.inner, self.eps, self.floor,
-                   self.tau, self._Qdl, self._lu_mode, n > MATVEC_FLOATS_NU)
+                   self.tau, self._Qdl, self._lu_mode, n > MATVEC_FLOATS_NU, self.eps * self.floor)
         self._dcurv = [(self.s / q) ** (1.0 / 3.0) - self.eps_b if q > 0.0 else math.inf for q in self._Qdl]
 
     def interior(self, U: np.ndarray) -> np.ndarray:
@@ -345,8 +353,8 @@ class NewtonRaphson:
         no convergence within :attr:`crash_max` passes), the better by cost of its last point and the
         shifted previous solution ``U_prev`` is returned.
         """
-        lo = self.u_min + self.margin
-        hi = self.u_max - self.margin
+        lo = self._lo_m
+        hi = self._hi_m
         for v in U_unc:
             if not lo < v < hi:
                 break
@@ -550,17 +558,11 @@ class NewtonRaphson:
         when a multiplier has the wrong sign or is not finite (the general passes of :meth:`crash`
         handle that).
         """
-        s = self.s
+        s, s2, eb, lo_b, hi_b, dmin, dmax = self._pk
         if not s > 0.0:
             return None  # no central path: the general passes place the inputs at the margin
-        s2 = 2.0 * s
-        eb = self.eps_b
-        lo_b = self.u_min - eb
-        hi_b = self.u_max + eb
-        dmin = self.inner
-        dmax = self._dmax
-        sqrt = math.sqrt
-        inf = math.inf
+        sqrt = _sqrt
+        inf = _inf
         U = []
         delta = []
         cb = []
@@ -722,12 +724,11 @@ class NewtonRaphson:
         # the gradient at each iterate costs a product with Q. When U0 is the crash point of
         # :meth:`start_point` (all inputs at one bound), the first iteration's terms were computed
         # there (see :meth:`_place_all`) and no product with Q is needed.
-        (Q, Qa, n, s, s2, umin, umax, lo_b, hi_b, lo_i, hi_i, eps, floor, tau, Qd, mode, numpy_mv) = self._k
-        lim = eps * floor
+        (Q, Qa, n, s, s2, umin, umax, lo_b, hi_b, lo_i, hi_i, eps, floor, tau, Qd, mode, numpy_mv, lim) = self._k
         pre = self._pre
         self._pre = None
         rhs = None
-        if pre is not None and U0 is pre[0] and U0 == pre[1] and c is pre[2] and c == pre[3]:
+        if pre is not None and U0 is pre[0] and c is pre[2] and U0 == pre[1] and c == pre[3]:
             U = U0
             cb, h, hq, rhs, delta = pre[4:9]
         else:
