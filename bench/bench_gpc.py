@@ -7,8 +7,8 @@ Per (Nu, N2): the full ``JointGPC.step`` time (median, p99, µs) in N-R mode (fi
 N-R iteration counts; then, on the recorded N-R problems of the saturated phase
 (``min 1/2 U'QU + c'U, u_min <= U <= u_max``), the time of our Newton-Raphson minimiser (start point
 as in the controller, :meth:`NewtonRaphson.start_point`: the unconstrained optimum if inside, else the
-active-set crash, seeded by the shifted previous solution, with the active inputs on the barrier's
-central path; its cost is included) against SLSQP and trust-constr (scipy, bounds, tight tolerances,
+active-set crash, seeded by the shifted previous solution (primal-dual passes, a primal active-set
+fallback if they cycle), with the active inputs on the barrier's central path; its cost is included) against SLSQP and trust-constr (scipy, bounds, tight tolerances,
 on the problem scaled to unit Hessian norm) and OSQP (warm started, polished). Agreement: max |U - U_ours| over the
 problems, in N m; tolerance ``1e-4 * (u_max - u_min)`` (the barrier optimum is within ~s/gradient of
 the bounded QP optimum).

@@ -699,7 +699,7 @@ class NewtonRaphson:
                 a00, q01, q10, a11, b0, b1 = q10, a11, a00, q01, b1, b0
             if a00 == 0.0:
                 raise SolverError("Hessian is singular (zero pivot in column 0)")
-            m = q10 / a00
+            m = q10 * (1.0 / a00)  # as ludcmp: the multiplier by the pivot's reciprocal
             u11 = a11 - m * q01
             if u11 == 0.0:
                 raise SolverError("Hessian is singular (zero pivot in column 1)")
@@ -768,9 +768,9 @@ class NewtonRaphson:
                     b = 1.0 / (hi_b - ui)
                     a2 = a * a
                     b2 = b * b
-                    cbi = ci + s * (b2 - a2)
-                    cb.append(cbi)
-                    g.append(qu + cbi)
+                    bg = s * (b2 - a2)
+                    cb.append(ci + bg)
+                    g.append(qu + ci + bg)
                     hi = s2 * (a2 * a + b2 * b)
                     h.append(hi)
                     hq.append(qd + hi)
