@@ -347,11 +347,14 @@ class NewtonRaphson:
         """Warm start for :meth:`solve_floats`.
 
         Inside the box: the unconstrained optimum ``U* = -Q^-1 c`` (with a small barrier weight Newton
-        converges from there in one iteration). Otherwise an active-set crash (:meth:`crash`) solves
-        the bounded QP ``min 1/2 U'QU + c'U, u_min <= U <= u_max`` and moves every active input onto
-        the barrier's central path; should the crash fail (singular reduced Hessian, non-finite data,
-        no convergence within :attr:`crash_max` passes), the better by cost of its last point and the
-        shifted previous solution ``U_prev`` is returned.
+        converges from there in one iteration). Otherwise the bounded QP
+        ``min 1/2 U'QU + c'U, u_min <= U <= u_max`` is solved and every active input moved onto the
+        barrier's central path: first the KKT test of "every input at one bound" (the saturated phase;
+        :meth:`_place_all`, O(Nu) from the row sums of Q), which also prepares the first Newton
+        iteration for :meth:`solve_floats` (used if the returned list is passed to it unchanged, as
+        the controller does); else the active-set crash (:meth:`crash`). Should the crash fail
+        (singular reduced Hessian, non-finite data, no convergence), the better by cost of its last
+        point and the shifted previous solution ``U_prev`` is returned.
         """
         lo = self._lo_m
         hi = self._hi_m
@@ -400,6 +403,8 @@ class NewtonRaphson:
         barrier slope balances the multiplier, ``s/(delta_i + eps_b)^2 = |g_i|`` (limited by the
         curvature bound ``s/(delta_i + eps_b)^2 = Q_ii delta_i`` when ``g_i`` is ~0), and the free
         inputs are re-solved for that placement. Newton then starts within its quadratic region.
+        Primal-dual passes can cycle (seen where a bang-bang input reverses); then the monotone primal
+        active-set method (:meth:`_primal_active_set`) finds the set.
 
         Returns
         -------
