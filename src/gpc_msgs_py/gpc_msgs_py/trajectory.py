@@ -98,6 +98,7 @@ class ReferenceTrajectory:
     __slots__ = (
         "joint_names", "start_time_ns", "end_time_ns", "_t_ns", "_t_s", "_p", "_v", "_a", "_coef",
         "_inv_h_ns", "_inv_h_s", "_steps", "_index", "_t_list", "_coef_list", "_inv_h_list", "_grid",
+        "_grid_hint",
     )
 
     def __init__(self, joint_names: tuple[str, ...], start_time_ns: int, t_ns: np.ndarray,
@@ -123,6 +124,7 @@ class ReferenceTrajectory:
             self._inv_h_s = np.zeros(0)
         self._steps: dict[tuple[int, int], np.ndarray] = {}
         self._grid: dict[tuple[int, int, int], tuple[int, np.ndarray]] = {}
+        self._grid_hint: dict[tuple[int, int, int], int] = {}
         self._t_list: list[int] = t_ns.tolist()
         self._inv_h_list: list[float] = self._inv_h_ns.tolist()
         self._coef_list: list[list[list[float]]] = self._coef.transpose(0, 2, 1).tolist()
@@ -430,7 +432,12 @@ class ReferenceTrajectory:
             values = block[1]
             if i >= 0 and i + count <= values.size:
                 return values[i : i + count].copy()
-        if count > GRID_BLOCK // 4:
+        # A block only once the grid has been seen twice in a row (lockstep); off-grid stamps (real
+        # time, jitter) would otherwise pay a whole block per call.
+        if count > GRID_BLOCK // 4 or (block is None and self._grid_hint.get(key) != m_first - 1):
+            if len(self._grid_hint) > 64:
+                self._grid_hint.clear()
+            self._grid_hint[key] = m_first
             return self._window(joint_index, rel0, dt_ns, count)
         if len(self._grid) > 32:
             self._grid.clear()
