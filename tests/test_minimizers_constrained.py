@@ -27,6 +27,8 @@ def _problem(nu: int, seed: int, s: float = 1e-8) -> tuple[NewtonRaphson, np.nda
     _H, Q, _R1, _v0 = quadratic_in_u(p.G, np.full(nu, 0.3))
     rng = np.random.default_rng(seed)
     U_star = rng.uniform(U_MIN - 3.0, U_MAX + 3.0, size=nu)
+    if np.all((U_star > U_MIN) & (U_star < U_MAX)):
+        U_star[seed % nu] = U_MAX + 1.0  # an infeasible U* puts the bounded optimum on a limit
     c = -Q @ U_star
     return NewtonRaphson(Q, U_MIN, U_MAX, s, 1e-6, 1e-7, 1.0, 50), c, U_star
 
@@ -43,8 +45,7 @@ CASES = [(nu, seed) for nu in range(1, 11) for seed in range(4)]
 def test_crash_start_solves_the_bounded_qp_in_few_iterations(nu: int, seed: int) -> None:
     nr, c, U_star = _problem(nu, seed)
     ref = _bounded_qp(nr.Q, c)
-    if np.all((ref > U_MIN + 1e-6) & (ref < U_MAX - 1e-6)):
-        pytest.skip("no limit active for this draw")
+    assert np.any((ref <= U_MIN + 1e-6) | (ref >= U_MAX - 1e-6)), "the draw must make a limit active"
     cl = c.tolist()
     U0 = nr.start_point(cl, U_star.tolist(), [0.0] * nu)
     assert all(U_MIN < u < U_MAX for u in U0)
