@@ -8,7 +8,7 @@ N-R iteration counts; then, on the recorded N-R problems of the saturated phase
 (``min 1/2 U'QU + c'U, u_min <= U <= u_max``), the time of our Newton-Raphson minimiser (start point
 as in the controller, :meth:`NewtonRaphson.start_point`: the unconstrained optimum if inside, else the
 active-set crash, seeded by the shifted previous solution (primal-dual passes, a primal active-set
-fallback if they cycle), with the active inputs on the barrier's central path; its cost is included) against SLSQP and trust-constr (scipy, bounds, tight tolerances,
+fallback if they cycle), with the active inputs on the barrier's central path; its cost is included) against SLSQP (at ftol 1e-15, and at the loose ``SLSQP_LOOSE_FTOL``) and trust-constr (scipy, bounds, tight tolerances,
 on the problem scaled to unit Hessian norm) and OSQP (warm started, polished). Agreement: max |U - U_ours| over the
 problems, in N m; tolerance ``1e-4 * (u_max - u_min)`` (the barrier optimum is within ~s/gradient of
 the bounded QP optimum).
@@ -33,6 +33,9 @@ from gpc_controller.nominal import nominal_joint_model
 
 U_MAX = 20.0
 DT = 1e-3
+SLSQP_LOOSE_FTOL = 1e-6
+"""SLSQP identifies the active set of these bounded QPs exactly: at this ftol its solutions are the same
+(to the agreement tolerance) and 10-25 % faster, so ``slsqp_loose_ratio`` is the equal-accuracy ratio."""
 
 
 def closed_loop(cfg: GPCConfig, steps: int, record: bool) -> tuple[list[float], list[int], list[tuple[np.ndarray, np.ndarray, np.ndarray]]]:
@@ -101,11 +104,14 @@ def main() -> None:
             it_ours = [nr.solve_floats(p[0], nr.start_point(p[0], p[2], p[1]))[1] for p in probs_l]
             bounds = Bounds(np.full(nu, -U_MAX), np.full(nu, U_MAX))
 
-            def slsqp(p):
+            def slsqp(p, ftol=1e-15):
                 c, U0 = p[0] * scale, p[1]
                 r = minimize(lambda x: 0.5 * x @ (Q * scale) @ x + c @ x, U0, jac=lambda x: (Q * scale) @ x + c,
-                             method="SLSQP", bounds=bounds, options={"ftol": 1e-15, "maxiter": 500})
+                             method="SLSQP", bounds=bounds, options={"ftol": ftol, "maxiter": 500})
                 return r.x
+
+            def slsqp_loose(p):
+                return slsqp(p, ftol=SLSQP_LOOSE_FTOL)
 
             def trust(p):
                 c, U0 = p[0] * scale, p[1]
@@ -128,6 +134,7 @@ def main() -> None:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 t_slsqp, s_slsqp = time_solver(slsqp, probs[:n_scipy])
+                t_slsqp_loose, s_slsqp_loose = time_solver(slsqp_loose, probs[:n_scipy])
                 t_trust, s_trust = time_solver(trust, probs[: max(n_scipy // 3, 1)])
             t_osqp, s_osqp = time_solver(osqp_warm, probs, repeat=3)
             tol = 1e-4 * 2 * U_MAX
@@ -135,12 +142,14 @@ def main() -> None:
             def dev(sols):
                 return float(max(np.abs(np.asarray(x) - y).max() for x, y in zip(sols, s_ours)))
 
-            devs = {"slsqp": dev(s_slsqp), "trust_constr": dev(s_trust), "osqp": dev(s_osqp)}
+            devs = {"slsqp": dev(s_slsqp), "slsqp_loose": dev(s_slsqp_loose), "trust_constr": dev(s_trust),
+                    "osqp": dev(s_osqp)}
             row["constrained"] = {
                 "problems": len(probs), "ours_us": round(t_ours, 1), "ours_iter_mean": round(float(np.mean(it_ours)), 2),
                 "ours_iter_max": int(max(it_ours)), "slsqp_us": round(t_slsqp, 1),
                 "trust_constr_us": round(t_trust, 1), "osqp_warm_us": round(t_osqp, 1),
-                "slsqp_ratio": round(t_slsqp / t_ours, 1), "trust_constr_ratio": round(t_trust / t_ours, 1),
+                "slsqp_ratio": round(t_slsqp / t_ours, 1), "slsqp_loose_us": round(t_slsqp_loose, 1),
+                "slsqp_loose_ratio": round(t_slsqp_loose / t_ours, 1), "trust_constr_ratio": round(t_trust / t_ours, 1),
                 "osqp_ratio": round(t_osqp / t_ours, 2), "max_dev_nm": {k: float(f"{v:.3g}") for k, v in devs.items()},
                 "tolerance_nm": tol, "agree": all(v <= tol for v in devs.values()),
             }
