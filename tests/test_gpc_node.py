@@ -55,9 +55,16 @@ class _Harness:
 
     def call(self, cli, req):
         wait_until(cli.service_is_ready, 20.0, f"service {cli.srv_name}", self.spin)
-        fut = cli.call_async(req)
-        wait_until(fut.done, 10.0, "service response", self.spin)
-        return fut.result()
+        # "ready" can precede the match of the response path (rclcpp#625): resend an unanswered
+        # request (parameter requests are idempotent), as gpc_param does.
+        for _attempt in range(3):
+            fut = cli.call_async(req)
+            try:
+                wait_until(fut.done, 5.0, "service response", self.spin)
+                return fut.result()
+            except AssertionError:
+                cli.remove_pending_request(fut)
+        raise AssertionError(f"no response from {cli.srv_name} to 3 requests in 15 s")
 
     def set(self, name: str, value: ParameterValue):
         res = self.call(self.set_cli, SetParameters.Request(parameters=[ParameterMsg(name=name, value=value)]))

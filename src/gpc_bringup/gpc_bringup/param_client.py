@@ -34,6 +34,8 @@ from rcl_interfaces.msg import ParameterType, ParameterValue
 EXIT_OK = 0
 EXIT_REJECTED = 1
 EXIT_USAGE = 2
+CALL_ATTEMPTS = 3
+"""Requests sent per service call before a node counts as not answering (see ``ParamClient._call``)."""
 
 _TYPE_NAMES: dict[int, str] = {
     ParameterType.PARAMETER_NOT_SET: "not set",
@@ -217,13 +219,21 @@ class ParamClient:
                 f"node {self.target} does not answer: service {client.srv_name} not available "
                 f"within {self.timeout_s:g} s (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})"
             )
-        future = client.call_async(request)
         if self._executor is None:
             self._executor = SingleThreadedExecutor(context=self._node.context)
             self._executor.add_node(self._node)
-        self._executor.spin_until_future_complete(future, timeout_sec=self.timeout_s)
-        if not future.done():
-            raise NodeNotAnswering(f"node {self.target} did not answer {client.srv_name} within {self.timeout_s:g} s")
+        # The service can be "ready" before the response path is matched (rclcpp#625): a first
+        # request may go unanswered. Parameter requests are idempotent, so send again, within the
+        # same overall timeout.
+        for _attempt in range(CALL_ATTEMPTS):
+            future = client.call_async(request)
+            self._executor.spin_until_future_complete(future, timeout_sec=self.timeout_s / CALL_ATTEMPTS)
+            if future.done():
+                break
+            client.remove_pending_request(future)
+        else:
+            raise NodeNotAnswering(f"node {self.target} did not answer {client.srv_name} within {self.timeout_s:g} s "
+                                   f"({CALL_ATTEMPTS} requests)")
         result = future.result()
         if result is None:
             raise ParamClientError(f"call to {client.srv_name} failed: {future.exception()!r}")
