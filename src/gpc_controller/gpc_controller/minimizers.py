@@ -574,59 +574,37 @@ class NewtonRaphson:
         h = []
         hq = []
         rhs = []
-        # one loop per bound so that the sign is not a multiplication per input
+        # sg folds the bound's side in: the multiplier m = sg t must be >= 0, and U = u_b + sg d
+        # (multiplying by +-1 is exact, so both sides round as if written out separately)
         if a > 0:
-            ub = self.u_max
-            for ci, urs, qd, d1 in zip(c, self._urs_hi, self._Qdl, self._dcurv):
-                t = ci + urs
-                if not -inf < t <= 0.0:
-                    return None
-                if t < 0.0:
-                    d = sqrt(-s / t) - eb
-                    if d1 < d and qd * (d + eb) > -0.1 * t:  # the curvature, not the multiplier, holds it
-                        d = d1
-                    ui = ub - (dmin if d < dmin else dmax if d > dmax else d)
-                else:
-                    ui = ub - dmax
-                U.append(ui)
-                dl = ui - ub  # exact (Sterbenz)
-                delta.append(dl)
-                ia = 1.0 / (ui - lo_b)
-                ib = 1.0 / (hi_b - ui)
-                a2 = ia * ia
-                b2 = ib * ib
-                bg = s * (b2 - a2)
-                cb.append(ci + bg)
-                hi = s2 * (a2 * ia + b2 * ib)
-                h.append(hi)
-                hq.append(qd + hi)
-                rhs.append(hi * dl - (t + bg))
+            ub, sg, urs_b = self.u_max, -1.0, self._urs_hi
         else:
-            ub = self.u_min
-            for ci, urs, qd, d1 in zip(c, self._urs_lo, self._Qdl, self._dcurv):
-                t = ci + urs
-                if not 0.0 <= t < inf:
-                    return None
-                if t > 0.0:
-                    d = sqrt(s / t) - eb
-                    if d1 < d and qd * (d + eb) > 0.1 * t:
-                        d = d1
-                    ui = ub + (dmin if d < dmin else dmax if d > dmax else d)
-                else:
-                    ui = ub + dmax
-                U.append(ui)
-                dl = ui - ub
-                delta.append(dl)
-                ia = 1.0 / (ui - lo_b)
-                ib = 1.0 / (hi_b - ui)
-                a2 = ia * ia
-                b2 = ib * ib
-                bg = s * (b2 - a2)
-                cb.append(ci + bg)
-                hi = s2 * (a2 * ia + b2 * ib)
-                h.append(hi)
-                hq.append(qd + hi)
-                rhs.append(hi * dl - (t + bg))
+            ub, sg, urs_b = self.u_min, 1.0, self._urs_lo
+        for ci, urs, qd, d1 in zip(c, urs_b, self._Qdl, self._dcurv):
+            t = ci + urs
+            m = sg * t
+            if not 0.0 <= m < inf:
+                return None
+            if m > 0.0:
+                d = sqrt(s / m) - eb
+                if d1 < d and qd * (d + eb) > 0.1 * m:  # the curvature, not the multiplier, holds it
+                    d = d1
+                ui = ub + sg * (dmin if d < dmin else dmax if d > dmax else d)
+            else:
+                ui = ub + sg * dmax
+            U.append(ui)
+            dl = ui - ub  # exact (Sterbenz)
+            delta.append(dl)
+            ia = 1.0 / (ui - lo_b)
+            ib = 1.0 / (hi_b - ui)
+            a2 = ia * ia
+            b2 = ib * ib
+            bg = s * (b2 - a2)
+            cb.append(ci + bg)
+            hi = s2 * (a2 * ia + b2 * ib)
+            h.append(hi)
+            hq.append(qd + hi)
+            rhs.append(hi * dl - (t + bg))
         self._pre = (U, list(U), c, list(c), cb, h, hq, rhs, delta, ub)
         return U
 
