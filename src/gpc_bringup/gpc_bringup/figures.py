@@ -58,27 +58,38 @@ def _check(runs: Sequence[RunData]) -> tuple[str, ...]:
     return joints
 
 
-def plot_angular_paths(runs: Sequence[RunData], path: str | Path) -> Path:
-    """Angular path of every joint, each run against the reference (cf. the seed's Fig. 3)."""
+def _joint_grid(runs: Sequence[RunData]) -> tuple[tuple[str, ...], plt.Figure, np.ndarray]:
+    """The checked joint names and a figure with one axis per joint (up to 3 columns)."""
     joints = _check(runs)
     rows, cols = _grid(len(joints))
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.0 * rows), squeeze=False)
-    for j, joint in enumerate(joints):
-        ax = axes.flat[j]
-        r0 = runs[0]
-        s = _stride(r0.t_s.size)
-        ax.plot(r0.t_s[::s], r0.q_ref_rad[::s, j], "k--", lw=1.0, label="reference")
-        for r in runs:
-            s = _stride(r.t_s.size)
-            ax.plot(r.t_s[::s], r.q_rad[::s, j], lw=1.0, label=r.label)
+    return joints, fig, axes
+
+
+def _save_joint_grid(fig: plt.Figure, axes: np.ndarray, joints: Sequence[str], ylabel: str, path: str | Path) -> Path:
+    """Title, labels and grid on every joint's axis, spare axes off, one legend, then save."""
+    for ax, joint in zip(axes.flat, joints):
         ax.set_title(joint)
         ax.set_xlabel("t (s)")
-        ax.set_ylabel("q (rad)")
+        ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(joints):]:
         ax.axis("off")
     axes.flat[0].legend(fontsize=8)
     return _save(fig, Path(path))
+
+
+def plot_angular_paths(runs: Sequence[RunData], path: str | Path) -> Path:
+    """Angular path of every joint, each run against the reference (cf. the seed's Fig. 3)."""
+    joints, fig, axes = _joint_grid(runs)
+    r0 = runs[0]
+    for j, ax in enumerate(axes.flat[: len(joints)]):
+        s = _stride(r0.t_s.size)
+        ax.plot(r0.t_s[::s], r0.q_ref_rad[::s, j], "k--", lw=1.0, label="reference")
+        for r in runs:
+            s = _stride(r.t_s.size)
+            ax.plot(r.t_s[::s], r.q_rad[::s, j], lw=1.0, label=r.label)
+    return _save_joint_grid(fig, axes, joints, "q (rad)", path)
 
 
 def plot_velocity_and_error(runs: Sequence[RunData], joint: str, path: str | Path) -> Path:
@@ -108,25 +119,15 @@ def plot_velocity_and_error(runs: Sequence[RunData], joint: str, path: str | Pat
 
 def plot_torques(runs: Sequence[RunData], path: str | Path) -> Path:
     """Applied torque of every joint with its limits ``±tau_max``."""
-    joints = _check(runs)
-    rows, cols = _grid(len(joints))
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.0 * rows), squeeze=False)
-    for j, joint in enumerate(joints):
-        ax = axes.flat[j]
+    joints, fig, axes = _joint_grid(runs)
+    for j, ax in enumerate(axes.flat[: len(joints)]):
         for r in runs:
             s = _stride(r.t_s.size)
             ax.step(r.t_s[::s], r.tau_nm[::s, j], where="post", lw=1.0, label=r.label)
         lim = runs[0].tau_max_nm[j]
         ax.axhline(lim, color="r", ls=":", lw=1.0, label="limit")
         ax.axhline(-lim, color="r", ls=":", lw=1.0)
-        ax.set_title(joint)
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("tau (N m)")
-        ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(joints):]:
-        ax.axis("off")
-    axes.flat[0].legend(fontsize=8)
-    return _save(fig, Path(path))
+    return _save_joint_grid(fig, axes, joints, "tau (N m)", path)
 
 
 def plot_cost_and_iterations(runs: Sequence[RunData], path: str | Path) -> Path:
