@@ -144,6 +144,13 @@ def _wait_for_stepping(proc: subprocess.Popen[bytes], log: Path, out: Path) -> d
     return json.loads((out / "nr" / "processes.json").read_text())
 
 
+def assert_nothing_left_running(pids: dict) -> None:
+    """Every node process the launcher reported has exited (gone, or a zombie not yet reaped)."""
+    for info in pids.values():
+        status = Path(f"/proc/{info['pid']}/status")
+        assert not status.parent.exists() or "zombie" in status.read_text(), info
+
+
 def test_killed_node_stops_the_run_and_is_named(exe: Path, tmp_path: Path) -> None:
     out = tmp_path / "exp"
     proc, log = launch(exe, out, "--mode", "nr", "--duration", "30")
@@ -163,8 +170,7 @@ def test_killed_node_stops_the_run_and_is_named(exe: Path, tmp_path: Path) -> No
     assert str(out / "nr" / "logs" / "gpc_joint3.log") in text
     assert (out / "nr" / "bag" / "metadata.yaml").is_file(), "the recorder was not stopped cleanly"
     assert not (out / "report.json").exists()
-    for info in pids.values():  # nothing left running
-        assert not Path(f"/proc/{info['pid']}").exists() or "zombie" in Path(f"/proc/{info['pid']}/status").read_text()
+    assert_nothing_left_running(pids)
 
 
 def test_ctrl_c_stops_cleanly(exe: Path, tmp_path: Path) -> None:
@@ -181,5 +187,4 @@ def test_ctrl_c_stops_cleanly(exe: Path, tmp_path: Path) -> None:
     assert code == 130, text
     assert "interrupted" in text
     assert (out / "nr" / "bag" / "metadata.yaml").is_file()
-    for info in pids.values():
-        assert not Path(f"/proc/{info['pid']}").exists() or "zombie" in Path(f"/proc/{info['pid']}/status").read_text()
+    assert_nothing_left_running(pids)
