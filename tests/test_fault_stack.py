@@ -184,8 +184,11 @@ def test_killed_controller_is_braked_then_restarted_bumplessly(start_node, obser
     k_fault = int(start_ev["step"])
     observer.wait_step(k_fault + 300)  # held 20 steps, then braked while joint3 keeps the loop going
     restarted = start_node(gpc_argv(params, "joint2"), "gpc_joint2_restarted")
-    wait_until(lambda: any(e["joint"] == "joint2" and e["event"] == "end" for e in observer.events), 60.0,
-               f"joint2 re-adopted\n{restarted.output[-2000:]}", observer.spin)
+    try:
+        wait_until(lambda: any(e["joint"] == "joint2" and e["event"] == "end" for e in observer.events), 60.0,
+                   "joint2 re-adopted", observer.spin)
+    except AssertionError as exc:  # the restarted node's log and the simulator's counters as they are now
+        raise AssertionError(f"{exc}\nsimulator: {observer.sim_diag}\nrestarted joint2:\n{restarted.output[-2000:]}") from None
     k_back = int(next(e for e in observer.events if e["joint"] == "joint2" and e["event"] == "end")["step"])
     n = k_back + 1000
     observer.wait_step(n)
