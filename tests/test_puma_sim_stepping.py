@@ -92,7 +92,67 @@ def test_readopt_with_recent_stamp(dyn: ArmDynamics) -> None:
     res = st.offer(["joint4"], [0.0], st.pending_stamp_ns - 2_000_000, 1.0)
     assert res.kind is None and [e.joint for e in res.events] == ["joint4"]
     assert not st.ready()  # joint 4 is waited for again, from the pending state on
-    assert st.offer(["joint5"], [0.0], st.pending_stamp_ns - 50_000_000, 1.0).kind == "stale_stamp"
+    assert st.offer(["joint4"], [7.0], st.pending_stamp_ns, 1.0).kind is None
+    assert st.torque()[3] == 7.0
+
+
+def test_readopt_after_a_long_lag_waits_without_applying_the_stale_command(dyn: ArmDynamics) -> None:
+    """A controller that fell far behind (or was restarted) answers a state long past but after the fault."""
+    st = make(dyn, command_timeout_s=0.1, hold_steps=0)
+    st.begin(0.0)
+    st.offer(list(JOINT_NAMES), [0.0] * 6, 0, 0.0)
+    st.advance(0.0)
+    fault_stamp_ns = st.pending_stamp_ns
+    st.check_timeouts(1.0)
+    assert st.timed_out == list(JOINT_NAMES)
+    for _ in range(60):
+        st.advance(1.0)
+    braking_nm = st.torque()[4]
+    assert st.offer(["joint5"], [0.0], 0, 1.0).kind == "stale_stamp"  # answers a state before the fault
+    res = st.offer(["joint5"], [55.0], fault_stamp_ns + 5_000_000, 1.0)  # 55 states behind
+    assert res.kind is None and [e.joint for e in res.events] == ["joint5"]
+    assert st.active == ["joint5"] and not st.ready() and st.steps_due(1.5) == 0
+    np.testing.assert_allclose(st.torque()[4], braking_nm)  # the stale 55 N m is not applied
+    assert st.offer(["joint5"], [3.0], st.pending_stamp_ns, 1.0).kind is None and st.ready()
+    assert st.torque()[4] == 3.0
+
+
+def test_a_timeout_with_the_others_answered_is_one_lockstep_step_not_a_free_run(dyn: ArmDynamics) -> None:
+    """The joints still controlled must be waited for after the step; free-run is for none left."""
+    st = make(dyn, command_timeout_s=0.5)
+    st.begin(0.0)
+    g = dyn.gravity_torque(Q0)
+    st.offer(JOINT_NAMES, g, 0, 0.0)
+    st.advance(0.0)
+    st.offer(JOINT_NAMES[:5], g[:5], st.pending_stamp_ns, 0.0)  # joint6 goes silent
+    assert st.steps_due(0.4) == 0
+    st.check_timeouts(0.6)
+    assert st.timed_out == ["joint6"] and st.ready()
+    assert st.steps_due(0.6) == 1 and st.steps_due(5.0) == 1  # however long it has been
+    st.advance(0.6)
+    assert not st.ready() and st.steps_due(5.0) == 0  # joints 1-5 are waited for again
+
+
+@pytest.mark.parametrize("elapsed_s, due", [(0.0, 0), (0.0005, 0), (0.001, 1), (0.0999, 99), (0.25, 250)])
+def test_every_joint_timed_out_runs_at_wall_clock_pace(dyn: ArmDynamics, elapsed_s: float, due: int) -> None:
+    st = make(dyn, command_timeout_s=0.5)
+    st.begin(0.0)
+    st.offer(JOINT_NAMES, dyn.gravity_torque(Q0), 0, 0.0)
+    st.advance(0.0)
+    st.check_timeouts(1.0)
+    assert st.active == []
+    assert st.steps_due(1.0) == 0  # free-running starts now
+    assert st.steps_due(1.0 + elapsed_s) == due
+    for _ in range(due):
+        st.advance(1.0 + elapsed_s)
+    assert st.steps_due(1.0 + elapsed_s) == 0
+
+
+def test_steps_due_is_zero_in_realtime_and_before_the_start(dyn: ArmDynamics) -> None:
+    assert make(dyn).steps_due(10.0) == 0
+    st = make(dyn, lockstep=False)
+    st.begin(0.0)
+    assert st.steps_due(10.0) == 0
 
 
 def test_realtime_counts_late_and_missing(dyn: ArmDynamics) -> None:

@@ -78,7 +78,6 @@ class PumaSimNode(Node):
         self._finished_at: float | None = None
         self._gate_open_at: float | None = None
         self._last_publish_s = 0.0
-        self._free_run_origin: tuple[float, int] | None = None
         self._last_rejections_total = 0
 
         self._js_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, STATE_QOS)
@@ -336,7 +335,6 @@ class PumaSimNode(Node):
             return
         self._report_events(res.events)
         if st.lockstep and st.ready():
-            self._free_run_origin = None
             self._step_and_publish(now)
 
     def _on_watchdog(self) -> None:
@@ -352,18 +350,13 @@ class PumaSimNode(Node):
         self._report_events(st.check_timeouts(now))
         if not st.lockstep:
             return
-        if st.ready():
-            # Every controlled joint timed out: nobody completes the set, so run at wall-clock pace.
-            if self._free_run_origin is None:
-                self._free_run_origin = (now, st.step_index)
-            t0, k0 = self._free_run_origin
-            due = k0 + int((now - t0) / self.sim.dt_s) - st.step_index
+        due = st.steps_due(now)
+        if due or st.ready():
             for _ in range(min(due, MAX_FREE_RUN_STEPS_PER_TICK)):
                 self._step_and_publish(now)
                 if st.finished:
                     return
             return
-        self._free_run_origin = None
         if now - self._last_publish_s >= self.republish_period:
             self._republished += 1
             self._publish_state()

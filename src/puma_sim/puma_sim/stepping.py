@@ -24,7 +24,10 @@ Command timeout (safe policy)
     with ``Kp_j = wn^2 m_j`` and ``Kd_j = 2 zeta wn m_j`` (``wn = 20 rad/s``, ``zeta = 1``) where
     ``m_j = 1 / (M^-1)_jj`` at the initial pose is the smallest effective inertia of joint j (all other
     joints free), so the discrete loop stays well damped at any dt <= 10 ms. A valid command for the joint
-    re-adopts it (in lockstep, one stamped within the last ``READOPT_WINDOW_STEPS`` states).
+    re-adopts it. In lockstep that is a command for any state published since the fault began (a
+    restarted controller, or one that lagged while the others went on): the joint is waited for again
+    from the pending state on; the command itself is applied only if it answers one of the last
+    ``READOPT_WINDOW_STEPS`` states, else the joint keeps the torque last applied until it answers.
 
     Run-away bound: after the fault the joint moves at most ``|qd_f| T_h + a_h T_h^2 / 2`` during the hold
     (``T_h = hold_steps dt``, ``a_h`` its acceleration under the held torque), then the critically damped
@@ -70,6 +73,7 @@ class _JointState:
     answered: bool = False
     timed_out: bool = False
     fault_step: int = 0
+    fault_stamp_ns: int = 0
     fault_q_rad: float = 0.0
     timeouts: int = 0
     late: int = 0
@@ -129,6 +133,7 @@ class SimStepper:
         self._tau_max = np.asarray(dyn.robot.tau_max_nm, dtype=float)
         self._q_hold = sim.q_rad
         self._waiting = 0
+        self._free_run_origin: tuple[float, int] | None = None
         self.pending_since_s = 0.0
         self.started_at_s = 0.0
         self.started = False
@@ -158,6 +163,26 @@ class SimStepper:
     def ready(self) -> bool:
         """True when every active controlled joint has answered the pending state (lockstep)."""
         return self._waiting == 0
+
+    def steps_due(self, now_s: float) -> int:
+        """Lockstep: how many steps to take at wall time ``now_s`` without waiting for a command.
+
+        One when every active joint has answered the pending state but nobody else will complete the
+        set (a joint just timed out after the others had answered): the usual lockstep step. Only when
+        no controlled joint is active at all (every one timed out) does the simulation run at wall-clock
+        pace: the steps wall time owes since that began. Zero otherwise, and always in realtime, where
+        the node's timer steps.
+        """
+        if not self.lockstep or not self.started or self.finished or not self.ready():
+            self._free_run_origin = None
+            return 0
+        if any(not self.joints[i].timed_out for i in self._ctrl_idx):
+            self._free_run_origin = None
+            return 1
+        if self._free_run_origin is None:
+            self._free_run_origin = (now_s, self.sim.step_index)
+        t0_s, k0 = self._free_run_origin
+        return max(0, k0 + int((now_s - t0_s) / self.sim.dt_s + 1e-9) - self.sim.step_index)
 
     def begin(self, now_s: float) -> None:
         """Mark the current state as published (pending) at wall time ``now_s``."""
@@ -190,14 +215,21 @@ class SimStepper:
             if stamp_ns != pending:
                 dt_ns = self.sim.dt_ns
                 behind = (pending - stamp_ns) // dt_ns if stamp_ns % dt_ns == 0 else -1
-                readopt = [n for n in names if self.joints[self.index[n]].timed_out]
-                if 0 < behind <= READOPT_WINDOW_STEPS and readopt:
+                alive = [n for n in names if self.joints[self.index[n]].timed_out
+                         and 0 < behind and stamp_ns >= self.joints[self.index[n]].fault_stamp_ns]
+                if alive:
+                    recent = behind <= READOPT_WINDOW_STEPS
                     for n, tau in zip(names, effort_nm):
-                        js = self.joints[self.index[n]]
-                        if js.timed_out:
-                            js.tau_nm, js.has_command = float(tau), True
-                            js.last_wall_s = now_s
-                            events.append(self._readopt(n, js, answered=False))
+                        if n not in alive:
+                            continue
+                        i = self.index[n]
+                        js = self.joints[i]
+                        # A command for an older state is proof of life, not a torque to apply: the
+                        # joint is waited for again from the pending state on, and until it answers
+                        # that, the torque it holds is the one last applied (its hold or brake).
+                        js.tau_nm = float(tau) if recent else float(self._tau[i])
+                        js.has_command, js.last_wall_s = True, now_s
+                        events.append(self._readopt(n, js, answered=False))
                     return OfferResult(None, events=events)
                 if stamp_ns < pending and stamp_ns >= 0:
                     return OfferResult("stale_stamp", f"stamp {stamp_ns} ns answers an old state; pending is {pending} ns")
@@ -260,6 +292,7 @@ class SimStepper:
                 js.timed_out = True
                 js.timeouts += 1
                 js.fault_step = self.sim.step_index
+                js.fault_stamp_ns = self.sim.t_ns
                 js.fault_q_rad = float(self.sim.q_rad[i])
                 js.brake = self.hold_steps == 0 or not js.has_command
                 if self.lockstep and not js.answered:
