@@ -139,12 +139,20 @@ def run_offline(
     duration_s: float | None = None,
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
     label: str | None = None,
+    reset_at_step: int | None = None,
+    reset_estimator: bool = False,
 ) -> RunData:
     """Run the experiment of ``config_path`` in ``mode`` offline and return its :class:`RunData`.
 
     The loop records states ``0..N`` (``N = round(duration / dt)``) and the ``N`` commands that
     answer states ``0..N-1``, exactly what a lockstep run publishes on ``/joint_states`` and
     ``/effort_commands``. The last state's torque holds the previous command.
+
+    ``reset_at_step`` injects the ``/puma_sim/reset`` fault before state ``k`` is read: the arm goes
+    back to its initial pose at rest while simulated time (and the reference) runs on, and every
+    controller restarts its histories from the new state as ``gpc_node`` does on the jump, keeping
+    its estimate unless ``reset_estimator`` (what a stamp going back, i.e. a restarted simulator,
+    does).
     """
     params = load_experiment(config_path, overrides)
     sim = build_simulator(params.sim)
@@ -164,10 +172,17 @@ def run_offline(
     q_true = np.zeros((n_steps + 1, n)) if sim.measurement is not None else None
     status = {j: np.zeros((n_steps, 7)) for j in joints}
     cmd = np.zeros(n)
+    if reset_at_step is not None and not 0 <= reset_at_step <= n_steps:
+        raise OfflineError(f"reset_at_step={reset_at_step} must be within the run's steps 0..{n_steps}")
     wall0 = time.perf_counter()
     for k in range(n_steps + 1):
+        if k == reset_at_step:
+            sim.reset()
         stamp = sim.t_ns
         q_m, qd_m = sim.measured()
+        if k == reset_at_step:
+            for i, ctrl in enumerate(controllers):
+                ctrl.reset(float(q_m[i]), ctrl.last_u_nm, estimator=reset_estimator)
         t_ns[k] = stamp
         q[k] = q_m
         qd[k] = qd_m
