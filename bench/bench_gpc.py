@@ -11,7 +11,8 @@ active-set crash, seeded by the shifted previous solution (primal-dual passes, a
 fallback if they cycle), with the active inputs on the barrier's central path; its cost is included) against SLSQP (at ftol 1e-15, and at the loose ``SLSQP_LOOSE_FTOL``) and trust-constr (scipy, bounds, tight tolerances,
 on the problem scaled to unit Hessian norm) and OSQP (warm started, polished). Agreement: max |U - U_ours| over the
 problems, in N m; tolerance ``1e-4 * (u_max - u_min)`` (the barrier optimum is within ~s/gradient of
-the bounded QP optimum).
+the bounded QP optimum). Every solver is timed on the same :data:`N_PROBLEMS` problems, in turns, keeping
+each one's fastest of :data:`REPEAT` rounds (:func:`time_solvers`).
 
 Usage: ``python bench/bench_gpc.py [--quick]``.
 """
@@ -33,6 +34,10 @@ from gpc_controller.nominal import nominal_joint_model
 
 U_MAX = 20.0
 DT = 1e-3
+N_PROBLEMS = 150
+"""Recorded constrained problems per row; every solver is timed on the same ones."""
+REPEAT = 5
+"""Rounds for ours, SLSQP and OSQP (each keeps its fastest); trust-constr gets one."""
 SLSQP_LOOSE_FTOL = 1e-6
 """SLSQP identifies the active set of these bounded QPs exactly: at this ftol its solutions are the same
 (to the agreement tolerance) and 10-25 % faster, so ``slsqp_loose_ratio`` is the equal-accuracy ratio."""
@@ -61,12 +66,22 @@ def closed_loop(cfg: GPCConfig, steps: int, record: bool) -> tuple[list[float], 
     return times, iters, problems
 
 
-def time_solver(fn, problems, repeat: int = 1) -> tuple[float, list[np.ndarray]]:
-    sols = []
-    t0 = time.perf_counter()
+def time_solvers(solvers: dict[str, tuple], repeat: int) -> dict[str, tuple[float, list]]:
+    """Per-problem time (µs) and solutions of each ``name: (fn, problems)``, all on the same problems.
+
+    The solvers take turns, one pass over the problems each per round, for ``repeat`` rounds, and each
+    keeps its fastest round (the least disturbed by the shared machine), so that load drifting during
+    the run does not favour whichever solver ran in the quiet moment.
+    """
+    best: dict[str, tuple[float, list]] = {}
     for _ in range(repeat):
-        sols = [fn(p) for p in problems]
-    return (time.perf_counter() - t0) / (repeat * len(problems)) * 1e6, sols
+        for name, (fn, problems) in solvers.items():
+            t0 = time.perf_counter()
+            sols = [fn(p) for p in problems]
+            us = (time.perf_counter() - t0) / len(problems) * 1e6
+            if name not in best or us < best[name][0]:
+                best[name] = (us, sols)
+    return best
 
 
 def main() -> None:
@@ -76,7 +91,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer steps and problems")
     args = ap.parse_args()
     steps = 600 if args.quick else 2000
-    n_scipy = 10 if args.quick else 30
+    n_problems = 30 if args.quick else N_PROBLEMS
+    repeat = 2 if args.quick else REPEAT
     a, b = nominal_joint_model(1.0, DT)
     rows = []
     for nu in (1, 2, 5, 10):
@@ -95,12 +111,15 @@ def main() -> None:
             nr = ctl._nr
             Q = ctl._fixed.Q
             scale = 1.0 / np.linalg.norm(Q)
-            probs = nr_problems[: max(n_scipy * 5, 1)]
+            probs = nr_problems[:n_problems]
             if not probs:
                 rows.append(row)
                 continue
             probs_l = [(p[0].tolist(), p[1], p[3].tolist()) for p in probs]
-            t_ours, s_ours = time_solver(lambda p: nr.solve_floats(p[0], nr.start_point(p[0], p[2], p[1]))[0], probs_l, repeat=3)
+
+            def ours(p):
+                return nr.solve_floats(p[0], nr.start_point(p[0], p[2], p[1]))[0]
+
             it_ours = [nr.solve_floats(p[0], nr.start_point(p[0], p[2], p[1]))[1] for p in probs_l]
             bounds = Bounds(np.full(nu, -U_MAX), np.full(nu, U_MAX))
 
@@ -133,10 +152,11 @@ def main() -> None:
 
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                t_slsqp, s_slsqp = time_solver(slsqp, probs[:n_scipy])
-                t_slsqp_loose, s_slsqp_loose = time_solver(slsqp_loose, probs[:n_scipy])
-                t_trust, s_trust = time_solver(trust, probs[: max(n_scipy // 3, 1)])
-            t_osqp, s_osqp = time_solver(osqp_warm, probs, repeat=3)
+                timed = time_solvers({"ours": (ours, probs_l), "slsqp": (slsqp, probs), "slsqp_loose": (slsqp_loose, probs),
+                                      "osqp": (osqp_warm, probs)}, repeat)
+                timed.update(time_solvers({"trust": (trust, probs)}, 1))  # 25-35 ms a problem: one round
+            (t_ours, s_ours), (t_slsqp, s_slsqp), (t_slsqp_loose, s_slsqp_loose), (t_osqp, s_osqp), (t_trust, s_trust) = (
+                timed[k] for k in ("ours", "slsqp", "slsqp_loose", "osqp", "trust"))
             tol = 1e-4 * 2 * U_MAX
 
             def dev(sols):
