@@ -1,6 +1,7 @@
 """gpc_node in its own process: parameter service, lockstep answers, mode switch, holding a joint."""
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ from rcl_interfaces.srv import GetParameters, SetParameters
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from gpc_bringup.param_client import CALL_ATTEMPTS, call_with_resend
 from gpc_msgs_py.contract import EFFORT_COMMANDS_TOPIC, JOINT_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC, status_topic
 from gpc_msgs_py.executables import resolve_executable
 from gpc_msgs_py.messages import make_joint_state, stamp_to_ns
@@ -25,6 +27,7 @@ INERTIA = 2.0
 DT = 1e-3
 B = DT * DT / (2 * INERTIA)
 NODE = "gpc_joint2"
+CALL_TIMEOUT_S = 15.0
 
 
 def _args(*extra: str) -> list[str]:
@@ -55,16 +58,14 @@ class _Harness:
 
     def call(self, cli, req):
         wait_until(cli.service_is_ready, 20.0, f"service {cli.srv_name}", self.spin)
-        # "ready" can precede the match of the response path (rclcpp#625): resend an unanswered
-        # request (parameter requests are idempotent), as gpc_param does.
-        for _attempt in range(3):
-            fut = cli.call_async(req)
-            try:
-                wait_until(fut.done, 5.0, "service response", self.spin)
-                return fut.result()
-            except AssertionError:
-                cli.remove_pending_request(fut)
-        raise AssertionError(f"no response from {cli.srv_name} to 3 requests in 15 s")
+        fut = call_with_resend(cli, req, self._spin_until_done, CALL_TIMEOUT_S)  # gpc_param's resend (rclcpp#625)
+        assert fut is not None, f"no response from {cli.srv_name} to {CALL_ATTEMPTS} requests in {CALL_TIMEOUT_S:g} s"
+        return fut.result()
+
+    def _spin_until_done(self, fut, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while not fut.done() and time.monotonic() < deadline:
+            self.spin()
 
     def set(self, name: str, value: ParameterValue):
         res = self.call(self.set_cli, SetParameters.Request(parameters=[ParameterMsg(name=name, value=value)]))

@@ -13,6 +13,7 @@ from gpc_bringup.param_client import (
     EXIT_REJECTED,
     EXIT_USAGE,
     ParamClient,
+    call_with_resend,
     coerce_to,
     format_value,
     normalize_node_name,
@@ -207,3 +208,50 @@ def test_cli_usage_errors_exit_2(gpc_param_exe: Path, tmp_path: Path, args: tupl
                        env=ros_env(0, tmp_path / "log"))
     assert r.returncode == EXIT_USAGE
     assert message in r.stderr
+
+
+class _FakeFuture:
+    def __init__(self, answered: bool) -> None:
+        self.answered = answered
+        self.done_ = False
+
+    def done(self) -> bool:
+        return self.done_
+
+
+class _FakeClient:
+    """Answers only the requests listed in ``answer`` (by send index); records what was withdrawn."""
+
+    def __init__(self, answer: set[int]) -> None:
+        self.answer = answer
+        self.sent: list[_FakeFuture] = []
+        self.withdrawn: list[int] = []
+
+    def call_async(self, _request: object) -> _FakeFuture:
+        self.sent.append(_FakeFuture(len(self.sent) in self.answer))
+        return self.sent[-1]
+
+    def remove_pending_request(self, future: _FakeFuture) -> None:
+        self.withdrawn.append(self.sent.index(future))
+
+
+def _wait(waits: list[float]):
+    def wait(future: _FakeFuture, seconds: float) -> None:
+        waits.append(seconds)
+        future.done_ = future.answered
+    return wait
+
+
+@pytest.mark.parametrize("answered, sent, withdrawn", [({0}, 1, []), ({1}, 2, [0]), ({2}, 3, [0, 1])])
+def test_call_with_resend_withdraws_unanswered_requests_and_sends_again(answered, sent, withdrawn) -> None:
+    client, waits = _FakeClient(answered), []
+    future = call_with_resend(client, object(), _wait(waits), 6.0, attempts=3)
+    assert future is client.sent[-1] and future.done()
+    assert len(client.sent) == sent and client.withdrawn == withdrawn
+    assert waits == [2.0] * sent  # the overall timeout shared by the attempts
+
+
+def test_call_with_resend_gives_up_after_its_attempts() -> None:
+    client, waits = _FakeClient(set()), []
+    assert call_with_resend(client, object(), _wait(waits), 6.0, attempts=3) is None
+    assert client.withdrawn == [0, 1, 2] and waits == [2.0, 2.0, 2.0]

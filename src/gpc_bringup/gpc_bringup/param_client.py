@@ -25,7 +25,7 @@ import os
 import re
 import sys
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import yaml
 from rcl_interfaces.msg import Parameter as ParameterMsg
@@ -36,6 +36,27 @@ EXIT_REJECTED = 1
 EXIT_USAGE = 2
 CALL_ATTEMPTS = 3
 """Requests sent per service call before a node counts as not answering (see ``ParamClient._call``)."""
+
+
+
+def call_with_resend(client: Any, request: Any, wait: Callable[[Any, float], None], timeout_s: float,
+                     attempts: int = CALL_ATTEMPTS) -> Any | None:
+    """Call a service, sending the request again if it goes unanswered; the done future, or ``None``.
+
+    A service can be "ready" before its response path is matched (rclcpp#625), so a first request
+    may never be answered. For idempotent requests (parameter get/set) the remedy is to withdraw it
+    and send it again: ``attempts`` requests, each given ``timeout_s / attempts``, where
+    ``wait(future, seconds)`` spins whatever executor the caller's node is on until the future is
+    done or the time is up.
+    """
+    for _attempt in range(attempts):
+        future = client.call_async(request)
+        wait(future, timeout_s / attempts)
+        if future.done():
+            return future
+        client.remove_pending_request(future)
+    return None
+
 
 _TYPE_NAMES: dict[int, str] = {
     ParameterType.PARAMETER_NOT_SET: "not set",
@@ -222,16 +243,10 @@ class ParamClient:
         if self._executor is None:
             self._executor = SingleThreadedExecutor(context=self._node.context)
             self._executor.add_node(self._node)
-        # The service can be "ready" before the response path is matched (rclcpp#625): a first
-        # request may go unanswered. Parameter requests are idempotent, so send again, within the
-        # same overall timeout.
-        for _attempt in range(CALL_ATTEMPTS):
-            future = client.call_async(request)
-            self._executor.spin_until_future_complete(future, timeout_sec=self.timeout_s / CALL_ATTEMPTS)
-            if future.done():
-                break
-            client.remove_pending_request(future)
-        else:
+        executor = self._executor
+        future = call_with_resend(client, request, lambda f, t: executor.spin_until_future_complete(f, timeout_sec=t),
+                                  self.timeout_s)
+        if future is None:
             raise NodeNotAnswering(f"node {self.target} did not answer {client.srv_name} within {self.timeout_s:g} s "
                                    f"({CALL_ATTEMPTS} requests)")
         result = future.result()
