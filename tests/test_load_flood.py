@@ -108,9 +108,11 @@ def test_flood_does_not_stall_or_corrupt_lockstep(topic: str, domain: int, tmp_p
     assert np.all(np.diff(stamps) >= 0), "simulator states out of order in the bag"
     offline = run_offline(out / "params.yaml", "nr", duration_s=DURATION_S)
     deviation = float(np.max(np.abs(bag["q"][first] - offline.q_rad)))
+    assert run.timing is not None, f"no timing.json in {run.out}"
     print(f"MEASURED flood on {topic}: {rogue['published']} rogue messages "
           f"({rogue.get('rate_hz', float('nan')):.0f}/s offered), {timeouts} command timeouts, "
-          f"max deviation from the clean run {deviation:.3g} rad, sim peak RSS "
+          f"max deviation from the clean run {deviation:.3g} rad, "
+          f"{N_STEPS / run.timing['stepping_wall_s']:.0f} steps/s held, sim peak RSS "
           f"{run.peak_rss_kb['/puma_sim'] / 1024:.0f} MB")
     if timeouts == 0:
         # Nothing timed out: lockstep is deterministic whatever the load.
