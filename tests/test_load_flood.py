@@ -12,7 +12,10 @@ joint with a negative stamp), so that only the *load* can change the result. The
   run's excursion plus FLOOD_DEVIATION_BOUND_RAD) — the figures are printed;
 - keep the simulator's peak RSS (``VmHWM``) below :data:`SIM_RSS_BOUND_MB`;
 - leave a bag that ``rosbags`` reads, with the right counts on the topics not flooded, and the
-  flood visibly received (the receivers' rejection counters in the recorded ``/diagnostics``).
+  flood visibly received (the receivers' rejection counters in the recorded ``/diagnostics``). On the
+  flooded topic itself the recorder is one more overrun KEEP_LAST reader: under the state flood it
+  may lose up to :data:`RECORDER_LOSS_MAX_FRACTION` of the real states (printed); under the effort
+  flood every state must be in the bag.
 """
 from __future__ import annotations
 
@@ -46,6 +49,10 @@ FLOOD_DEVIATION_BOUND_RAD = 0.05
 the command-timeout tests (stepping.py)."""
 MIN_REJECTED = 1000
 """The flood must visibly reach the receivers while they step, else the test proves nothing."""
+RECORDER_LOSS_MAX_FRACTION = 0.01
+"""Under the ``/joint_states`` flood, the share of the simulator's real states the recorder may lose
+with the rogue ones when its queue is overrun (0 in most runs, 2 of 1064 once in CI); under the
+effort flood none may be missing."""
 
 
 def read_bag(bag: Path) -> dict:
@@ -102,28 +109,40 @@ def test_flood_does_not_stall_or_corrupt_lockstep(topic: str, domain: int, tmp_p
     republished = int(sim["republished"])
     assert int(sim["steps"]) == N_STEPS and sim["finished"] == "1", sim
     timeouts = sum(int(sim[f"timeouts.{j}"]) for j in JOINT_NAMES)
+    dt_ns = round(DT_S * 1e9)
+    published = N_STEPS + 1 + republished
+    missing = published - len(stamps)
+    if topic == "/joint_states":
+        # The recorder subscribes to the flooded topic too: on a saturated machine its KEEP_LAST
+        # queue is overrun like the controllers' (it took 199,071 of 301,064 messages in one CI run)
+        # and a real state can be evicted with the rogue ones; bounded, and counted below.
+        assert 0 <= missing <= RECORDER_LOSS_MAX_FRACTION * published, (missing, published)
+    else:
+        assert missing == 0, (len(stamps), republished)
     unique, first = np.unique(stamps, return_index=True)
-    np.testing.assert_array_equal(unique, np.arange(N_STEPS + 1) * round(DT_S * 1e9))
-    assert len(stamps) == N_STEPS + 1 + republished, (len(stamps), republished)
+    assert np.all(unique % dt_ns == 0) and unique[0] >= 0 and unique[-1] <= N_STEPS * dt_ns, unique
+    assert len(unique) >= N_STEPS + 1 - missing, (len(unique), missing)
     assert np.all(np.diff(stamps) >= 0), "simulator states out of order in the bag"
     offline = run_offline(out / "params.yaml", "nr", duration_s=DURATION_S)
-    deviation = float(np.max(np.abs(bag["q"][first] - offline.q_rad)))
+    q_clean = offline.q_rad[unique // dt_ns]
+    deviation = float(np.max(np.abs(bag["q"][first] - q_clean)))
     assert run.timing is not None, f"no timing.json in {run.out}"
     print(f"MEASURED flood on {topic}: {rogue['published']} rogue messages "
           f"({rogue.get('rate_hz', float('nan')):.0f}/s offered), {timeouts} command timeouts, "
-          f"max deviation from the clean run {deviation:.3g} rad, "
+          f"max deviation from the clean run {deviation:.3g} rad, {missing} of {published} states missing "
+          f"from the bag, "
           f"{N_STEPS / run.timing['stepping_wall_s']:.0f} steps/s held, sim peak RSS "
           f"{run.peak_rss_kb['/puma_sim'] / 1024:.0f} MB")
     if timeouts == 0:
         # Nothing timed out: lockstep is deterministic whatever the load.
-        np.testing.assert_allclose(bag["q"][first], offline.q_rad, rtol=0, atol=TOLERANCE_RAD)
+        np.testing.assert_allclose(bag["q"][first], q_clean, rtol=0, atol=TOLERANCE_RAD)
     else:
         # A flood beyond what a node can reject evicts real messages from a KEEP_LAST queue; a joint
         # silent for command_timeout is held, then braked (the documented policy) while the clean
         # run moves on. No run-away: the arm stays within the clean run's own excursion plus the
         # brake's bound.
         excursion = np.max(np.abs(offline.q_rad - offline.q_rad[0]), axis=0)
-        per_joint = np.max(np.abs(bag["q"][first] - offline.q_rad), axis=0)
+        per_joint = np.max(np.abs(bag["q"][first] - q_clean), axis=0)
         assert np.all(per_joint <= excursion + FLOOD_DEVIATION_BOUND_RAD), (per_joint, excursion)
 
     # 2. memory: the simulator's peak RSS stays bounded.
@@ -135,7 +154,8 @@ def test_flood_does_not_stall_or_corrupt_lockstep(topic: str, domain: int, tmp_p
     # /clock goes out with every clock_every-th state (and the last), re-published states included
     clock_every = int(load_experiment(out / "params.yaml").sim.get("clock_every", 1))
     ks = stamps // round(DT_S * 1e9)
-    assert counts["/clock"] == int(np.count_nonzero((ks % clock_every == 0) | (ks == N_STEPS))), counts
+    clock_expected = int(np.count_nonzero((ks % clock_every == 0) | (ks == N_STEPS)))
+    assert 0 <= counts["/clock"] - clock_expected <= missing, (counts, clock_expected, missing)  # /clock is not flooded
     for joint in JOINT_NAMES:
         st = np.asarray(bag["status_stamps"][f"/gpc/{joint}/status"])
         # One status per state stepped through the core, in order: states 0..N-1 (and N if it arrived
@@ -153,6 +173,5 @@ def test_flood_does_not_stall_or_corrupt_lockstep(topic: str, domain: int, tmp_p
         assert counts["/effort_commands"] >= 6 * N_STEPS
     else:
         assert bag["rogue_states"] >= MIN_REJECTED, bag["rogue_states"]
-        assert counts["/joint_states"] == N_STEPS + 1 + republished + bag["rogue_states"]
         rejected = [int(bag["diag"][f"gpc_node: {j}"]["rejected"]) for j in JOINT_NAMES]
         assert min(rejected) >= MIN_REJECTED, rejected
