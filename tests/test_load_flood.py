@@ -153,7 +153,7 @@ def test_flood_does_not_stall_or_corrupt_lockstep(topic: str, domain: int, tmp_p
     counts = bag["counts"]
     # /clock goes out with every clock_every-th state (and the last), re-published states included
     clock_every = int(load_experiment(out / "params.yaml").sim.get("clock_every", 1))
-    ks = stamps // round(DT_S * 1e9)
+    ks = stamps // dt_ns
     clock_expected = int(np.count_nonzero((ks % clock_every == 0) | (ks == N_STEPS)))
     assert 0 <= counts["/clock"] - clock_expected <= missing, (counts, clock_expected, missing)  # /clock is not flooded
     for joint in JOINT_NAMES:
@@ -163,10 +163,10 @@ def test_flood_does_not_stall_or_corrupt_lockstep(topic: str, domain: int, tmp_p
         # (they are the ones the simulator timed out); without timeouts none is missing.
         assert np.all(np.diff(st) > 0), joint
         if timeouts == 0:
-            np.testing.assert_array_equal(st[:N_STEPS], np.arange(N_STEPS) * round(DT_S * 1e9))
+            np.testing.assert_array_equal(st[:N_STEPS], np.arange(N_STEPS) * dt_ns)
             assert len(st) in (N_STEPS, N_STEPS + 1), (joint, len(st))
         else:
-            assert set(st.tolist()) <= set(range(0, (N_STEPS + 1) * round(DT_S * 1e9), round(DT_S * 1e9))), joint
+            assert set(st.tolist()) <= set(range(0, (N_STEPS + 1) * dt_ns, dt_ns)), joint
     if topic == "/effort_commands":
         assert counts["/joint_states"] == N_STEPS + 1 + republished, counts
         assert int(sim.get("rejected.unknown_stamp", 0)) >= MIN_REJECTED, sim

@@ -38,7 +38,6 @@ CALL_ATTEMPTS = 3
 """Requests sent per service call before a node counts as not answering (see ``ParamClient._call``)."""
 
 
-
 def call_with_resend(client: Any, request: Any, wait: Callable[[Any, float], None], timeout_s: float,
                      attempts: int = CALL_ATTEMPTS) -> Any | None:
     """Call a service, sending the request again if it goes unanswered; the done future, or ``None``.

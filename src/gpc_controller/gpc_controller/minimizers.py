@@ -639,31 +639,6 @@ class NewtonRaphson:
             U[i] = self.u_max - d if a > 0 else self.u_min + d
 
     # ------------------------------------------------------------------ Newton-Raphson loops
-    def _phi_small(self, U: list[float], c: list[float], QU: list[float], il: list[float], ih: list[float]) -> float:
-        """Cost at ``U`` on lists, filling ``QU``, ``il = 1/(U - u_min + eps_b)``, ``ih = 1/(u_max - U + eps_b)``."""
-        Q = self._Ql
-        lo_b = self.u_min - self.eps_b
-        hi_b = self.u_max + self.eps_b
-        n = self.nu
-        quad = 0.0
-        lin = 0.0
-        bar = 0.0
-        for i in range(n):
-            qi = Q[i]
-            acc = 0.0
-            for k in range(n):
-                acc += qi[k] * U[k]
-            QU[i] = acc
-            ui = U[i]
-            quad += ui * acc
-            lin += c[i] * ui
-            a = 1.0 / (ui - lo_b)
-            b = 1.0 / (hi_b - ui)
-            il[i] = a
-            ih[i] = b
-            bar += a + b
-        return 0.5 * quad + lin + self.s * bar
-
     def _hsolve(self, hq: list[float], b: list[float]) -> list[float]:
         """Solve ``H x = b``, ``H`` = Q with the diagonal ``hq`` (eq. 21's Hessian): LU with partial pivoting.
 

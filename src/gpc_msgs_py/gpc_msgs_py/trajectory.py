@@ -447,12 +447,13 @@ class ReferenceTrajectory:
         return values[:count].copy()
 
     def _window(self, joint_index: int, rel0: int, dt_ns: int, count: int) -> np.ndarray:
-        """``y_r`` at relative times ``rel0 + j*dt``, ``j = 1..count``, by direct evaluation (new array)."""
+        """``y_r`` at relative times ``rel0 + j*dt``, ``j = 1..count``, by direct evaluation (new array).
+
+        The caller (:meth:`sample_positions`) has served a window starting in the final hold.
+        """
         p = self._p[joint_index]
         t = self._t_ns
         last = t[-1]
-        if rel0 + dt_ns >= last or t.size == 1:
-            return np.full(count, p[-1])
         steps = self._steps.get((count, dt_ns))
         if steps is None:
             if len(self._steps) > 8:

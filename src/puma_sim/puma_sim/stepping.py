@@ -176,7 +176,7 @@ class SimStepper:
         if not self.lockstep or not self.started or self.finished or not self.ready():
             self._free_run_origin = None
             return 0
-        if any(not self.joints[i].timed_out for i in self._ctrl_idx):
+        if self.active:
             self._free_run_origin = None
             return 1
         if self._free_run_origin is None:
@@ -215,22 +215,21 @@ class SimStepper:
             if stamp_ns != pending:
                 dt_ns = self.sim.dt_ns
                 behind = (pending - stamp_ns) // dt_ns if stamp_ns % dt_ns == 0 else -1
-                alive = [n for n in names if self.joints[self.index[n]].timed_out
-                         and 0 < behind and stamp_ns >= self.joints[self.index[n]].fault_stamp_ns]
-                if alive:
+                if behind > 0:
                     recent = behind <= READOPT_WINDOW_STEPS
                     for n, tau in zip(names, effort_nm):
-                        if n not in alive:
-                            continue
                         i = self.index[n]
                         js = self.joints[i]
+                        if not js.timed_out or stamp_ns < js.fault_stamp_ns:
+                            continue
                         # A command for an older state is proof of life, not a torque to apply: the
                         # joint is waited for again from the pending state on, and until it answers
                         # that, the torque it holds is the one last applied (its hold or brake).
                         js.tau_nm = float(tau) if recent else float(self._tau[i])
                         js.has_command, js.last_wall_s = True, now_s
                         events.append(self._readopt(n, js, answered=False))
-                    return OfferResult(None, events=events)
+                    if events:
+                        return OfferResult(None, events=events)
                 if stamp_ns < pending and stamp_ns >= 0:
                     return OfferResult("stale_stamp", f"stamp {stamp_ns} ns answers an old state; pending is {pending} ns")
                 return OfferResult("unknown_stamp", f"stamp {stamp_ns} ns answers no published state; pending is {pending} ns")
