@@ -37,12 +37,11 @@ from gpc_msgs_py.contract import (
     TRUE_JOINT_STATES_TOPIC,
     status_topic,
 )
+from gpc_msgs_py.contract import (  # noqa: F401  (re-exported for the launcher)
+    CONTROLLER_NAMESPACE, RECORDER_NODE, SIM_NODE, TRAJECTORY_NODE, controller_node,
+)
 
-SIM_NODE = "/puma_sim"
-TRAJECTORY_NODE = "/trajectory_publisher"
-RECORDER_NODE = "/mcap_recorder"
-CONTROLLER_NAMESPACE = "/gpc"
-CONTROLLER_NODES: tuple[str, ...] = tuple(f"{CONTROLLER_NAMESPACE}/{j}" for j in JOINT_NAMES)
+CONTROLLER_NODES: tuple[str, ...] = tuple(controller_node(j) for j in JOINT_NAMES)
 """Fully qualified node names; the controllers are ``/gpc/joint1`` … ``/gpc/joint6``."""
 SIM_TOPICS: tuple[str, ...] = (JOINT_STATES_TOPIC, CLOCK_TOPIC, FLANGE_POSE_TOPIC, TRUE_JOINT_STATES_TOPIC,
                                DIAGNOSTICS_TOPIC)

@@ -29,17 +29,9 @@ import yaml
 from gpc_bringup.params_file import ParamFileError, load_param_file, node_parameters
 from gpc_bringup.rundata import RunData
 from gpc_controller.controller import GPCConfig, JointGPC
-from gpc_msgs_py.contract import JOINT_NAMES
+from gpc_msgs_py.contract import JOINT_NAMES, SIM_NODE, TRAJECTORY_NODE, controller_node  # noqa: F401
 from gpc_msgs_py.status import STATUS_FIELDS
 from gpc_msgs_py.trajectory import ReferenceTrajectory
-
-SIM_NODE = "/puma_sim"
-TRAJECTORY_NODE = "/trajectory_publisher"
-
-
-def controller_node(joint: str) -> str:
-    """Fully qualified name of the controller node of ``joint`` (``/gpc/<joint>``)."""
-    return f"/gpc/{joint}"
 
 
 class OfflineError(ValueError):

@@ -50,3 +50,83 @@ def check_joint_name(joint: str) -> str:
     if joint not in JOINT_NAMES:
         raise ValueError(f"joint {joint!r} is not one of {list(JOINT_NAMES)}")
     return joint
+
+
+# ----------------------------------------------------------------------------------------------
+# Node names of the stack (fully qualified).
+
+SIM_NODE: Final = "/puma_sim"
+TRAJECTORY_NODE: Final = "/trajectory_publisher"
+RECORDER_NODE: Final = "/mcap_recorder"
+CONTROLLER_NAMESPACE: Final = "/gpc"
+
+
+def controller_node(joint: str) -> str:
+    """Return the fully qualified name of the controller of ``joint``, ``/gpc/<joint>``."""
+    check_joint_name(joint)
+    return f"{CONTROLLER_NAMESPACE}/{joint}"
+
+
+# ----------------------------------------------------------------------------------------------
+# Exit codes, the same for every executable of the stack (documented in docs/failure_behaviour.md).
+
+EXIT_OK: Final = 0
+EXIT_RUN_FAILED: Final = 1
+"""A node died, a disk filled, a bag needs recovery, or the report could not be built."""
+EXIT_CONFIG_ERROR: Final = 2
+"""Usage or configuration error, found before anything ran (also a node's bad parameters)."""
+EXIT_RUN_INVALID: Final = 3
+"""The run completed but broke its contract: deadline misses beyond the limit, the safety layer
+stopped the arm, a joint was without control too long, an intruder in the ROS graph, or the run is
+otherwise marked invalid in ``report.json``."""
+EXIT_INTERRUPTED: Final = 130
+
+
+# ----------------------------------------------------------------------------------------------
+# The simulator's main /diagnostics status (name SIM_STATUS_NAME): the keys other tools read.
+
+SIM_STATUS_NAME: Final = "puma_sim"
+
+
+class SimDiag:
+    """Keys of the simulator's main ``DiagnosticStatus``; values are strings, as KeyValue requires.
+
+    Per-joint counters are ``<key>.<joint>`` (e.g. ``saturation.joint3``).
+    """
+
+    STEPS: Final = "steps"
+    TOTAL_STEPS: Final = "total_steps"
+    STATE_STAMP_NS: Final = "state_stamp_ns"
+    STEPPING: Final = "stepping"
+    STARTED: Final = "started"
+    FINISHED: Final = "finished"
+    # real time: a step whose command set was incomplete at its wall-clock deadline
+    DEADLINE_MISSES: Final = "deadline_misses"
+    # commands applied later than the state they answer (any stepping)
+    LATE_COMMANDS: Final = "late_commands"
+    # wall time from publishing a state to receiving the last command that answers it, microseconds
+    LATENCY_P50_US: Final = "latency_us.p50"
+    LATENCY_P99_US: Final = "latency_us.p99"
+    LATENCY_MAX_US: Final = "latency_us.max"
+    # steps of the stepping loop that ran later than one dt after their wall-clock deadline
+    OVERRUNS: Final = "overruns"
+    # the safety layer: 1 once it has stopped the arm, with the reason and the simulated time
+    SAFETY_TRIPPED: Final = "safety.tripped"
+    SAFETY_REASON: Final = "safety.reason"
+    SAFETY_TIME_S: Final = "safety.t_s"
+    # the run's verdict so far: 1 valid, 0 invalid; the reasons joined by "; "
+    VALID: Final = "valid"
+    INVALID_REASONS: Final = "invalid_reasons"
+    # per joint
+    SATURATION: Final = "saturation"
+    TIMEOUTS: Final = "timeouts"
+    LATE: Final = "late"
+    MISSING: Final = "missing"
+    UNCONTROLLED_S: Final = "uncontrolled_s"
+    TIMED_OUT: Final = "timed_out"
+    BRAKING: Final = "braking"
+
+    @staticmethod
+    def per_joint(key: str, joint: str) -> str:
+        """``saturation.joint3``."""
+        return f"{key}.{check_joint_name(joint)}"

@@ -7,7 +7,9 @@
 - a configuration error at start-up (:class:`ConfigError`) prints one clear line and exits with
   code 2, so a node never half-starts.
 
-Also :class:`Rejections`, the counter plus throttled log line every node uses for bad input.
+Also :class:`Rejections`, the counter plus throttled log line every node uses for bad input, and
+:func:`declare_parameters` / :func:`check_overrides`, which declare a node's
+:class:`gpc_msgs_py.params.ParamTable` and refuse overrides it does not declare.
 """
 from __future__ import annotations
 
@@ -21,7 +23,9 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 
-EXIT_CONFIG_ERROR = 2
+from gpc_msgs_py.contract import EXIT_CONFIG_ERROR
+from gpc_msgs_py.params import ParamSpec, ParamTable, is_implicit, unknown_message
+from gpc_msgs_py.params_file import ParamFileError, key_matches, load_param_file, name_segments
 
 
 class ConfigError(ValueError):
@@ -45,6 +49,67 @@ def descriptor(
     if int_range is not None:
         d.integer_range = [IntegerRange(from_value=int(int_range[0]), to_value=int(int_range[1]), step=1)]
     return d
+
+
+def spec_descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """The rclpy descriptor of one :class:`ParamSpec`."""
+    return descriptor(spec.description, read_only=spec.read_only, float_range=spec.float_range,
+                      int_range=spec.int_range, constraints=spec.constraints, dynamic_typing=spec.dynamic_typing)
+
+
+def declare_parameters(node: Node, table: ParamTable) -> None:
+    """Declare every parameter of ``table`` on ``node``, with its descriptor, and check choices."""
+    for spec in table.values():
+        value = node.declare_parameter(spec.name, spec.default, spec_descriptor(spec)).value
+        try:
+            spec.check(value)
+        except ValueError as exc:
+            raise ConfigError(f"{node.get_fully_qualified_name()}: {exc}") from None
+
+
+def _params_files(argv: Sequence[str]) -> list[str]:
+    files, in_ros = [], False
+    for i, a in enumerate(argv):
+        if a == "--ros-args":
+            in_ros = True
+        elif a == "--":
+            in_ros = False
+        elif in_ros and a == "--params-file" and i + 1 < len(argv):
+            files.append(argv[i + 1])
+    return files
+
+
+def check_overrides(node: Node, argv: Sequence[str] | None = None, *, require_block: bool = True) -> None:
+    """Refuse, with :class:`ConfigError`, start-up overrides the node does not declare.
+
+    Every ``-p``/``--params-file`` value that applies to ``node`` must name a declared parameter
+    (``"N22: no such parameter of /gpc/joint2; did you mean N2?"``). With ``require_block``, each
+    ``--params-file`` in ``argv`` must also hold a block that applies to this node by name (its own
+    name or a namespace wildcard such as ``/gpc/*``; a global ``/**`` block does not count): a file written for other node names would otherwise leave the
+    node on its defaults without a word. Set the environment variable ``GPC_ALLOW_NO_PARAMS_BLOCK=1``
+    to start on defaults anyway.
+    """
+    import os
+
+    fqn = node.get_fully_qualified_name()
+    declared = list(node.list_parameters([], 0).names)
+    # rclpy keeps the overrides that rcl resolved for this node (files, wildcards, -p) but has no public getter.
+    overrides = getattr(node, "_parameter_overrides", {})
+    for name in overrides:
+        if name not in declared and not is_implicit(name):
+            raise ConfigError(unknown_message(name, declared, fqn))
+    if not require_block or os.environ.get("GPC_ALLOW_NO_PARAMS_BLOCK") == "1":
+        return
+    for path in _params_files(list(sys.argv if argv is None else argv)):
+        try:
+            doc = load_param_file(path)
+        except ParamFileError as exc:
+            raise ConfigError(str(exc)) from None
+        # A global block (/**) applies to every node, so it does not show the file was meant for this one.
+        if not any(key_matches(str(key), fqn) and set(name_segments(str(key))) != {"**"} for key in doc):
+            raise ConfigError(
+                f"parameter file {path} has no block for node {fqn} (blocks: {', '.join(map(str, doc))}); "
+                f"rename the node (-r __node:=...), add a block, or set GPC_ALLOW_NO_PARAMS_BLOCK=1 to run on defaults")
 
 
 class Rejections:
@@ -100,6 +165,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
     try:
         try:
             node = factory()
+            check_overrides(node, argv)
         except (ConfigError, ValueError, TypeError, ParameterException) as exc:
             print(f"[{name}] configuration error: {_one_line(str(exc))}", file=sys.stderr, flush=True)
             return EXIT_CONFIG_ERROR
