@@ -6,7 +6,8 @@ and six :class:`gpc_controller.controller.JointGPC` run in the order the lockste
 
 1. the simulator's state ``k`` is measured (``ArmSimulator.measured``) — what ``/joint_states`` carries;
 2. each controller samples ``y_r(t_k + j dt)``, ``j = 1..N2``, and computes ``u_k`` for its joint;
-3. the simulator applies (saturates) the six commands and steps once.
+3. the simulator applies (saturates) the six commands and steps once, through the same safety layer
+   as the node (:class:`puma_sim.safety.SafetyLayer`: beyond a joint limit the arm is braked).
 
 The parameters come from the same ROS parameter file the nodes read, resolved as rcl resolves it
 (:mod:`gpc_bringup.params_file`). Uses: tests, sweeps (``gpc_experiment --offline --sweep FILE``),
@@ -146,8 +147,11 @@ def run_offline(
     its estimate unless ``reset_estimator`` (what a stamp going back, i.e. a restarted simulator,
     does).
     """
+    from puma_sim.safety import SafetyLayer
+
     params = load_experiment(config_path, overrides)
     sim = build_simulator(params.sim)
+    safety = SafetyLayer(sim)
     reference = build_reference(params.trajectory)
     duration = float(params.sim.get("duration", 10.0) if duration_s is None else duration_s)
     n_steps = int(round(duration / sim.dt_s))
@@ -170,6 +174,7 @@ def run_offline(
     for k in range(n_steps + 1):
         if k == reset_at_step:
             sim.reset()
+            safety.release()
         stamp = sim.t_ns
         q_m, qd_m = sim.measured()
         if k == reset_at_step:
@@ -195,7 +200,7 @@ def run_offline(
             row[4] = step.u_nm
             row[5] = step.du_nm
             row[6] = step.fallback
-        tau[k] = sim.step(cmd)
+        tau[k] = safety.step(sim, cmd)
     wall_s = time.perf_counter() - wall0
     t_s = t_ns * 1e-9
     q_ref = np.zeros_like(q)
@@ -223,6 +228,7 @@ def run_offline(
         move_end_s=reference.end_time_ns * 1e-9, status=status_out, q_true_rad=q_true,
     )
     run.wall_time_s = wall_s  # type: ignore[attr-defined]
+    run.safety_trip = safety.trip  # type: ignore[attr-defined]
     return run
 
 

@@ -100,6 +100,13 @@ class SimDiag:
     STEPPING: Final = "stepping"
     STARTED: Final = "started"
     FINISHED: Final = "finished"
+    # wall seconds from the publication of state 0 to the last step: RTF = steps * dt / stepping_wall_s
+    STEPPING_WALL_S: Final = "stepping_wall_s"
+    # states re-published in lockstep because they were not answered within republish_period
+    REPUBLISHED: Final = "republished"
+    # rejected commands: the total, and per kind "rejected.<kind>" (unknown_joint, non_finite, ...)
+    REJECTED_TOTAL: Final = "rejected.total"
+    REJECTED: Final = "rejected"
     # real time: a step whose command set was incomplete at its wall-clock deadline
     DEADLINE_MISSES: Final = "deadline_misses"
     # commands applied later than the state they answer (any stepping)
@@ -108,6 +115,8 @@ class SimDiag:
     LATENCY_P50_US: Final = "latency_us.p50"
     LATENCY_P99_US: Final = "latency_us.p99"
     LATENCY_MAX_US: Final = "latency_us.max"
+    # states whose latency was measured (every controlled joint answered it)
+    LATENCY_SAMPLES: Final = "latency_us.samples"
     # steps of the stepping loop that ran later than one dt after their wall-clock deadline
     OVERRUNS: Final = "overruns"
     # the safety layer: 1 once it has stopped the arm, with the reason and the simulated time
@@ -117,12 +126,16 @@ class SimDiag:
     # the run's verdict so far: 1 valid, 0 invalid; the reasons joined by "; "
     VALID: Final = "valid"
     INVALID_REASONS: Final = "invalid_reasons"
-    # per joint
+    # per joint: steps whose command was beyond the actuator limit and saturated at it
     SATURATION: Final = "saturation"
+    # per joint: steps that ended above velocity_max (the first one trips the safety layer)
+    VELOCITY_LIMIT: Final = "velocity_limit"
     TIMEOUTS: Final = "timeouts"
     LATE: Final = "late"
     MISSING: Final = "missing"
+    # per joint: simulated seconds timed out (held or braked) or, in realtime, without any command
     UNCONTROLLED_S: Final = "uncontrolled_s"
+    # comma-separated joints: timed out now, and of those the ones braked now
     TIMED_OUT: Final = "timed_out"
     BRAKING: Final = "braking"
 

@@ -143,7 +143,8 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
     its descriptor range), and also when rcl cannot parse the command line or a params file (YAML
     syntax error).
     A node may define ``close()``; it runs once on every exit path, and may set ``node.done`` to
-    ask the loop to end (e.g. the simulator after ``duration``). A node with a ``drain_pending()``
+    ask the loop to end (e.g. the simulator after ``duration``); its ``exit_code`` attribute, if any,
+    is then the return value (the simulator's ``EXIT_RUN_INVALID`` for an invalid run). A node with a ``drain_pending()``
     method keeps being spun after a stop signal while that returns True (it took new messages
     since the last call), for at most ``drain_timeout_s``, so queued messages are not lost. A node whose attribute
     ``preferred_executor`` is ``"single"`` is spun on the SingleThreadedExecutor instead: rclpy
@@ -189,7 +190,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
                 executor.spin_once(timeout_sec=0.25)
                 if not drain():
                     break
-        return 0
+        return int(getattr(node, "exit_code", 0))
     finally:
         if node is not None:
             close = getattr(node, "close", None)

@@ -40,7 +40,8 @@ robot:
     position_min_rad: [-2.792526803190927, -3.9269908169872414, -0.7853981633974483, -1.9198621771937625, -1.7453292519943295, -4.642575810304916]
     position_max_rad: [2.792526803190927, 0.7853981633974483, 3.9269908169872414, 2.9670597283903604, 1.7453292519943295, 4.642575810304916]
     # Not given by the sources above: an engineering bound (about 115 deg/s for the arm, 230 deg/s for the
-    # wrist), far above the paper's move (< 0.7 rad in 10 s). The simulator reports exceedances, it does not clamp.
+    # wrist), far above the paper's move (< 0.7 rad in 10 s). Beyond these or the position limits the simulator's
+    # safety layer (puma_sim.safety) brakes the whole arm and marks the run invalid.
     velocity_max_rad_s: [2.0, 2.0, 2.0, 4.0, 4.0, 4.0]
     effort_max_nm: [97.6, 186.4, 89.4, 24.2, 20.1, 21.3]   # Armstrong, Khatib & Burdick 1986, Table 7
   drive:                       # joint-side drive-train terms (RTB convention), optional in the sim

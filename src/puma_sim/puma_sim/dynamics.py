@@ -126,9 +126,13 @@ class ArmSimulator:
     Attributes
     ----------
     saturation_counts : numpy.ndarray of int
-        Per joint, the number of steps whose command exceeded ``tau_max`` and was clipped.
+        Per joint, the number of steps whose command exceeded ``tau_max`` and was saturated at it.
+    saturated_last_step : bool
+        Whether the last step saturated any joint's command (then ``last_saturated_command_nm``
+        holds that command, as given).
     velocity_limit_counts : numpy.ndarray of int
-        Per joint, the number of steps that ended above ``qd_max`` (reported, not clamped).
+        Per joint, the number of steps that ended above ``qd_max``. The plant itself does not clamp;
+        :class:`puma_sim.safety.SafetyLayer` stops the arm at the first such step.
     last_tau_applied_nm : numpy.ndarray
         The (saturated) torque applied in the last step.
     """
@@ -165,6 +169,8 @@ class ArmSimulator:
         self._euler = integrator == "semi_implicit_euler"
         self.step_index = 0
         self.saturation_counts = np.zeros(self.nq, dtype=np.int64)
+        self.saturated_last_step = False
+        self.last_saturated_command_nm = np.zeros(self.nq)
         self.velocity_limit_counts = np.zeros(self.nq, dtype=np.int64)
         self.reset()
 
@@ -204,6 +210,10 @@ class ArmSimulator:
     def step(self, tau_cmd_nm: Sequence[float] | np.ndarray) -> np.ndarray:
         """Saturate ``tau_cmd_nm`` at +-tau_max, integrate one ``dt`` and return the applied torque.
 
+        The saturation is the drive's current limit: a command beyond it is applied at the limit and
+        counted (``saturation_counts``), never refused. The node and the offline engine both step
+        through here, so they saturate alike.
+
         Raises
         ------
         ValueError
@@ -214,10 +224,13 @@ class ArmSimulator:
         np.minimum(cmd, self._tau_max, out=tau)
         np.maximum(tau, self._tau_min, out=tau)
         np.not_equal(tau, cmd, out=flags)
-        if flags.any():
+        saturated = bool(flags.any())
+        if saturated:
             if np.isnan(tau).any():
                 raise ValueError(f"tau_cmd_nm={cmd.tolist()} contains NaN")
             self.saturation_counts += flags
+            self.last_saturated_command_nm = np.array(cmd, dtype=float)
+        self.saturated_last_step = saturated
         dt = self.dt_s
         q, qd = self._q, self._qd
         if self._euler:

@@ -4,7 +4,18 @@ Publishes ``/joint_states`` (measured position and velocity; effort = torque app
 led to this state; ``header.stamp`` = ``k * dt`` of state k), ``/clock`` (every state), ``/flange_pose``
 (every ``flange_pose_every`` states), ``/sim/true_joint_states`` (only with the measurement model on) and
 ``/diagnostics`` (1 Hz, plus one message at each timeout start and end). Serves ``/puma_sim/reset``.
-Takes ``/effort_commands`` by the contract (:func:`gpc_msgs_py.messages.make_effort_command`).
+Takes ``/effort_commands`` by the contract (:func:`gpc_msgs_py.messages.make_effort_command`). A
+command beyond a joint's actuator limit is saturated at the limit (as a drive's current limit does),
+counted (``saturation.<joint>``) and warned about at most every ``SATURATION_WARN_PERIOD_S``; non-finite
+values, unknown joints, wrong lengths and stamps that answer no state are rejected and counted.
+
+The main ``/diagnostics`` status (name :data:`gpc_msgs_py.contract.SIM_STATUS_NAME`) carries the keys of
+:class:`gpc_msgs_py.contract.SimDiag`: progress, deadline misses, late commands, overruns, the
+state-to-command latency, the safety layer and the run's verdict. In ``realtime`` the step leaving
+state k is taken at its wall-clock deadline ``t0 + (k + 1) dt`` (the loop catches up after an overrun).
+When the run ends, the final status carries the verdict; an invalid run (the safety layer stopped the
+arm, too many deadline misses, a joint without control too long: :mod:`puma_sim.run_health`) is logged
+as ``run invalid: <reasons>`` and the node exits with :data:`gpc_msgs_py.contract.EXIT_RUN_INVALID`.
 
 Stepping, timeouts and the safe policy are in :mod:`puma_sim.stepping`. In ``lockstep`` the step runs
 inside the command callback that completes the set of answers, so the loop costs one callback per
@@ -16,6 +27,7 @@ running, the pending state is re-published with the reset content and answers mu
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 from typing import Any
@@ -32,8 +44,8 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from gpc_msgs_py.contract import (
-    BASE_FRAME, CLOCK_TOPIC, DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, FLANGE_POSE_TOPIC, JOINT_NAMES,
-    JOINT_STATES_TOPIC, SIM_RESET_SERVICE, TRUE_JOINT_STATES_TOPIC,
+    BASE_FRAME, CLOCK_TOPIC, DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, EXIT_OK, EXIT_RUN_INVALID, FLANGE_POSE_TOPIC,
+    JOINT_NAMES, JOINT_STATES_TOPIC, SIM_RESET_SERVICE, SIM_STATUS_NAME, TRUE_JOINT_STATES_TOPIC, SimDiag,
 )
 from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.messages import parse_effort_command
@@ -41,11 +53,14 @@ from gpc_msgs_py.node_runtime import ConfigError, Rejections, check_overrides, d
 from gpc_msgs_py.qos import CLOCK_QOS, COMMAND_QOS, STATE_QOS, STATUS_QOS
 from puma_sim.parameters import MODEL_PARAMETERS, PARAMETERS
 from puma_sim.setup_from_parameters import SimParameterError, simulator_from_parameters
+from puma_sim.run_health import RunLimits
 from puma_sim.stepping import SimStepper, TimeoutEvent
 
 WATCHDOG_PERIOD_S = 0.01
 FINISH_LINGER_S = 0.25
 MAX_FREE_RUN_STEPS_PER_TICK = 200
+MAX_CATCH_UP_STEPS_PER_TICK = 200
+SATURATION_WARN_PERIOD_S = 2.0
 
 
 def classify_message_error(text: str) -> str:
@@ -56,8 +71,6 @@ def classify_message_error(text: str) -> str:
         return "length_mismatch"
     if "not finite" in text:
         return "non_finite"
-    if "exceeds the limit" in text:
-        return "out_of_limit"
     return "malformed"
 
 
@@ -67,6 +80,7 @@ class PumaSimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("puma_sim", **kwargs)
         self.done = False
+        self.exit_code = EXIT_OK
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         declare_parameters(self, PARAMETERS)
         check_overrides(self)
@@ -77,6 +91,8 @@ class PumaSimNode(Node):
         self._gate_open_at: float | None = None
         self._last_publish_s = 0.0
         self._last_rejections_total = 0
+        self._last_saturation_warn_s = -math.inf
+        self._trip_reported = False
 
         self._js_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, STATE_QOS)
         self._clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
@@ -127,12 +143,14 @@ class PumaSimNode(Node):
         self.stepper = SimStepper(
             self.sim, joint_names=JOINT_NAMES, controlled=controlled, total_steps=steps,
             lockstep=self.stepping == "lockstep", command_timeout_s=float(self._p("command_timeout")),
-            hold_steps=int(self._p("hold_steps")))
+            hold_steps=int(self._p("hold_steps")),
+            limits=RunLimits(max_deadline_miss_ratio=float(self._p("max_deadline_miss_ratio")),
+                             max_uncontrolled_s=float(self._p("max_uncontrolled_time"))))
         self.republish_period = float(self._p("republish_period"))
         self.start_settle = float(self._p("start_settle"))
         self.flange_pose_every = int(self._p("flange_pose_every"))
         self.clock_every = int(self._p("clock_every"))
-        self._tau_limits = [float(x) for x in self.robot.tau_max_nm]
+        self._tau_limits = np.asarray(self.robot.tau_max_nm, dtype=float)
 
     @staticmethod
     def _parse_gate(value: Any) -> list[tuple[str, int]]:
@@ -189,6 +207,7 @@ class PumaSimNode(Node):
         if every > 0 and sim.step_index % every == 0:
             self._publish_pose(sec, nsec)
         self._last_publish_s = self._now_s()
+        self.stepper.state_published(self._last_publish_s)
 
     def _publish_pose(self, sec: int, nsec: int) -> None:
         import pinocchio as pin
@@ -205,34 +224,30 @@ class PumaSimNode(Node):
 
     def _status(self) -> DiagnosticStatus:
         st = self.stepper
-        counts = st.counts()
         timed_out = st.timed_out
         braking = [j for j in timed_out if st.joints[st.index[j]].brake]
         rej_total = self.rejections.total
-        if braking:
+        verdict = st.verdict()
+        if st.safety.tripped:
+            level, message = DiagnosticStatus.ERROR, f"safety stop: {st.safety.trip.reason}"
+        elif st.finished and not verdict.valid:
+            level, message = DiagnosticStatus.ERROR, f"run invalid: {verdict.text()}"
+        elif braking:
             level, message = DiagnosticStatus.ERROR, f"braking timed-out joints {braking}"
         elif timed_out:
             level, message = DiagnosticStatus.WARN, f"holding the last command of timed-out joints {timed_out}"
+        elif not verdict.valid:
+            level, message = DiagnosticStatus.WARN, f"run invalid so far: {verdict.text()}"
         elif rej_total > self._last_rejections_total:
             level, message = DiagnosticStatus.WARN, f"{rej_total - self._last_rejections_total} commands rejected since the last report"
         else:
             level, message = DiagnosticStatus.OK, "finished" if st.finished else ("running" if st.started else "waiting for the start gate")
         self._last_rejections_total = rej_total
-        values = [
-            ("steps", st.step_index), ("total_steps", st.total_steps), ("state_stamp_ns", self.sim.t_ns),
-            ("stepping", self.stepping), ("finished", int(st.finished)), ("started", int(st.started)),
-            ("republished", self._republished), ("rejected.total", rej_total),
-            ("timed_out", ",".join(timed_out)), ("braking", ",".join(braking)),
-        ]
-        values += [(f"rejected.{k}", v) for k, v in sorted(self.rejections.counts.items())]
-        for i, j in enumerate(JOINT_NAMES):
-            values += [
-                (f"timeouts.{j}", counts["timeouts"][j]), (f"saturation.{j}", int(self.sim.saturation_counts[i])),
-                (f"velocity_limit.{j}", int(self.sim.velocity_limit_counts[i])),
-                (f"late.{j}", counts["late"][j]), (f"missing.{j}", counts["missing"][j]),
-            ]
-        return DiagnosticStatus(level=level, name="puma_sim", message=message, hardware_id=self.robot.name,
-                                values=[KeyValue(key=k, value=str(v)) for k, v in values])
+        values = st.diagnostics()
+        values += [(SimDiag.REPUBLISHED, str(self._republished)), (SimDiag.REJECTED_TOTAL, str(rej_total))]
+        values += [(f"{SimDiag.REJECTED}.{k}", str(v)) for k, v in sorted(self.rejections.counts.items())]
+        return DiagnosticStatus(level=level, name=SIM_STATUS_NAME, message=message, hardware_id=self.robot.name,
+                                values=[KeyValue(key=k, value=v) for k, v in values])
 
     def _publish_diagnostics(self, extra: list[DiagnosticStatus] | None = None) -> None:
         msg = DiagnosticArray()
@@ -260,18 +275,43 @@ class PumaSimNode(Node):
 
     # ---------------------------------------------------------------------------------------------- stepping
     def _step_and_publish(self, now_s: float) -> None:
-        self.stepper.advance(now_s)
+        st = self.stepper
+        st.advance(now_s)
         self._publish_state()
-        if self.stepper.finished:
+        if self.sim.saturated_last_step:
+            self._warn_saturation(now_s)
+        if st.safety.tripped and not self._trip_reported:
+            self._trip_reported = True
+            self.get_logger().error(f"safety stop: {st.safety.trip.reason}; braking every joint")
+            self._publish_diagnostics()
+        if st.finished:
             self._finish(now_s)
+
+    def _warn_saturation(self, now_s: float) -> None:
+        if now_s - self._last_saturation_warn_s < SATURATION_WARN_PERIOD_S:
+            return
+        self._last_saturation_warn_s = now_s
+        cmd = self.sim.last_saturated_command_nm
+        parts = [f"{j} {cmd[i]:.4g} N m at +-{self._tau_limits[i]:g} ({int(self.sim.saturation_counts[i])} saturated steps so far)"
+                 for i, j in enumerate(JOINT_NAMES) if abs(cmd[i]) > self._tau_limits[i]]
+        self.get_logger().warning("command beyond the actuator limit, saturated: " + ", ".join(parts))
 
     def _finish(self, now_s: float) -> None:
         if self._finished_at is None:
             self._finished_at = now_s
             if self._rt_timer is not None:
                 self._rt_timer.cancel()
+            st = self.stepper
+            self.get_logger().info(f"finished {st.step_index} steps ({self.sim.t_ns * 1e-9:g} s simulated)")
+            self.get_logger().info(
+                f"stepping took {st.stepping_wall_s:.3f} s wall; deadline misses {st.deadline_misses}, late commands "
+                f"{st.late_commands}, overruns {st.overruns}; latency p50/p99/max {st.latency.percentile(50):.0f}/"
+                f"{st.latency.percentile(99):.0f}/{st.latency.max_us:.0f} us over {st.latency.count} states")
+            verdict = st.verdict()
+            if not verdict.valid:
+                self.get_logger().error(f"run invalid: {verdict.text()}")
+                self.exit_code = EXIT_RUN_INVALID
             self._publish_diagnostics()
-            self.get_logger().info(f"finished {self.stepper.step_index} steps ({self.sim.t_ns * 1e-9:g} s simulated)")
 
     def _on_command(self, msg: JointState) -> None:
         st = self.stepper
@@ -280,7 +320,7 @@ class PumaSimNode(Node):
                 self.rejections.reject("unknown_stamp", "command before state 0 was published")
             return
         try:
-            cmd = parse_effort_command(msg, known_joints=JOINT_NAMES, effort_limits_nm=self._tau_limits)
+            cmd = parse_effort_command(msg, known_joints=JOINT_NAMES)
         except MessageError as exc:
             self.rejections.reject(classify_message_error(str(exc)), str(exc))
             return
@@ -336,7 +376,11 @@ class PumaSimNode(Node):
         if self._finished_at is not None:
             return
         now = self._now_s()
-        self._step_and_publish(now)
+        st = self.stepper
+        for _ in range(min(st.realtime_steps_due(now), MAX_CATCH_UP_STEPS_PER_TICK)):
+            self._step_and_publish(now)
+            if self._finished_at is not None:
+                return
 
     def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.sim.reset()

@@ -9,21 +9,31 @@ Lockstep
     torques are applied, the simulator steps and state k+1 becomes pending.
 
 Realtime
-    The node steps on a wall-clock timer; each joint's latest command is held (zero-order hold). A command
-    that answers an older state than the one being left counts as *late*; a joint with no command yet
-    counts as *missing*.
+    State 0 is published at wall time ``t0``; the step leaving state k is due at ``t0 + (k + 1) dt``
+    (:meth:`SimStepper.realtime_steps_due`). Each joint's latest command is applied (zero-order hold).
+    At each step, per controlled joint, a command that answers an older state than the one being left
+    is *late* (the held command is applied again) and a joint with no command yet is *missing*; a step
+    whose command set is incomplete is a *deadline miss*. A step executed more than one ``dt`` after
+    its deadline is an *overrun*; the loop then catches up (the steps owed are taken at once), so that
+    simulated time keeps tracking wall time instead of stretching.
+
+Latency (both modes)
+    For every state, the wall time from its publication (:meth:`SimStepper.state_published`) to the
+    arrival of the last command, among the controlled joints active then, that answers it; kept in a
+    :class:`puma_sim.run_health.LatencyHistogram` (p50, p99, max).
+
+Safety and verdict
+    Every step goes through :class:`puma_sim.safety.SafetyLayer`: once a joint is beyond a position
+    limit or ``velocity_max``, the whole arm is braked. :meth:`SimStepper.verdict` judges the run
+    (:func:`puma_sim.run_health.judge_run`); time a controlled joint spent timed out (held or braked)
+    or, in realtime, without any command, counts as *uncontrolled* (time during a safety stop does not:
+    the stop is its own reason).
 
 Command timeout (safe policy)
     A controlled joint that has answered before but not the pending state (lockstep), or sent no command
     (realtime), within ``command_timeout_s`` of wall time is *timed out*: it is no longer waited for. For
-    ``hold_steps`` steps its last command is held, then it is *braked*: a joint-space PD holding the
-    position where the fault began, plus gravity compensation,
-
-        tau_j = g_j(q) + Kp_j (q_fault_j - q_j) - Kd_j qd_j,   clipped at +-tau_max_j,
-
-    with ``Kp_j = wn^2 m_j`` and ``Kd_j = 2 zeta wn m_j`` (``wn = 20 rad/s``, ``zeta = 1``) where
-    ``m_j = 1 / (M^-1)_jj`` at the initial pose is the smallest effective inertia of joint j (all other
-    joints free), so the discrete loop stays well damped at any dt <= 10 ms. A valid command for the joint
+    ``hold_steps`` steps its last command is held, then it is *braked* by :class:`puma_sim.safety.Brake`
+    (a PD plus gravity compensation) at the position where the fault began. A valid command for the joint
     re-adopts it. In lockstep that is a command for any state published since the fault began (a
     restarted controller, or one that lagged while the others went on): the joint is waited for again
     from the pending state on; the command itself is applied only if it answers one of the last
@@ -47,11 +57,14 @@ from typing import Sequence
 
 import numpy as np
 
+from gpc_msgs_py.contract import SimDiag
 from puma_sim.dynamics import ArmSimulator
+from puma_sim.run_health import LatencyHistogram, RunLimits, Verdict, judge_run
+from puma_sim.safety import BRAKE_DAMPING_RATIO, BRAKE_NATURAL_FREQUENCY_RAD_S, Brake, SafetyLayer  # noqa: F401
 
 READOPT_WINDOW_STEPS = 10
-BRAKE_NATURAL_FREQUENCY_RAD_S = 20.0
-BRAKE_DAMPING_RATIO = 1.0
+LATENCY_RING_STATES = 1024
+"""States whose publication times are kept for the latency (a later answer is not sampled)."""
 
 
 @dataclass
@@ -78,6 +91,7 @@ class _JointState:
     timeouts: int = 0
     late: int = 0
     missing: int = 0
+    uncontrolled_steps: int = 0
     brake: bool = False
 
 
@@ -107,10 +121,13 @@ class SimStepper:
         Lockstep (True) or realtime (False) rules.
     command_timeout_s, hold_steps : float, int
         Timeout policy, see the module docstring.
+    limits : RunLimits, optional
+        The verdict's limits (default :class:`RunLimits()`).
     """
 
     def __init__(self, sim: ArmSimulator, *, joint_names: Sequence[str], controlled: Sequence[str], total_steps: int,
-                 lockstep: bool = True, command_timeout_s: float = 0.5, hold_steps: int = 20) -> None:
+                 lockstep: bool = True, command_timeout_s: float = 0.5, hold_steps: int = 20,
+                 limits: RunLimits | None = None) -> None:
         self.sim = sim
         self.joint_names = tuple(joint_names)
         self.index = {n: i for i, n in enumerate(self.joint_names)}
@@ -125,13 +142,19 @@ class SimStepper:
         self.hold_steps = int(hold_steps)
         self.joints = [_JointState() for _ in self.joint_names]
         self._tau = np.zeros(len(self.joint_names))
-        dyn = sim.dynamics
-        m_eff = 1.0 / np.diag(np.linalg.inv(dyn.mass_matrix(sim.q_rad)))
-        wn, zeta = BRAKE_NATURAL_FREQUENCY_RAD_S, BRAKE_DAMPING_RATIO
-        self.kp = wn * wn * m_eff
-        self.kd = 2.0 * zeta * wn * m_eff
-        self._tau_max = np.asarray(dyn.robot.tau_max_nm, dtype=float)
+        self.brake = Brake(sim)
+        self.safety = SafetyLayer(sim, self.brake)
+        self.limits = limits or RunLimits()
         self._q_hold = sim.q_rad
+        self._targets = sim.q_rad
+        self.deadline_misses = 0
+        self.overruns = 0
+        self.latency = LatencyHistogram()
+        self._ring_stamp = [-1] * LATENCY_RING_STATES
+        self._ring_pub_s = [0.0] * LATENCY_RING_STATES
+        self._ring_wait = [0] * LATENCY_RING_STATES
+        self.first_step_wall_s: float | None = None
+        self.last_step_wall_s: float | None = None
         self._waiting = 0
         self._free_run_origin: tuple[float, int] | None = None
         self.pending_since_s = 0.0
@@ -184,6 +207,43 @@ class SimStepper:
         t0_s, k0 = self._free_run_origin
         return max(0, k0 + int((now_s - t0_s) / self.sim.dt_s + 1e-9) - self.sim.step_index)
 
+    def realtime_steps_due(self, now_s: float) -> int:
+        """Realtime: the steps whose deadline ``t0 + (k + 1) dt`` has passed at ``now_s`` and not yet taken.
+
+        More than one after an overrun (the catch-up); never more than the steps left. Zero in lockstep
+        and before the start.
+        """
+        if self.lockstep or not self.started or self.finished:
+            return 0
+        due = int((now_s - self.started_at_s) / self.sim.dt_s + 1e-9) - self.sim.step_index
+        if self.total_steps > 0:
+            due = min(due, self.total_steps - self.sim.step_index)
+        return max(0, due)
+
+    def state_published(self, now_s: float) -> None:
+        """Note that the pending state went out at ``now_s`` (its first publication; repeats are ignored)."""
+        stamp = self.sim.t_ns
+        slot = self.sim.step_index % LATENCY_RING_STATES
+        if self._ring_stamp[slot] == stamp:
+            return
+        wait = 0
+        for i in self._ctrl_idx:
+            if not self.joints[i].timed_out:
+                wait |= 1 << i
+        self._ring_stamp[slot], self._ring_pub_s[slot], self._ring_wait[slot] = stamp, now_s, wait
+
+    def _answered(self, i: int, stamp_ns: int, now_s: float) -> None:
+        slot = (stamp_ns // self.sim.dt_ns) % LATENCY_RING_STATES
+        if self._ring_stamp[slot] != stamp_ns:
+            return
+        wait = self._ring_wait[slot]
+        bit = 1 << i
+        if wait & bit:
+            wait &= ~bit
+            self._ring_wait[slot] = wait
+            if wait == 0:
+                self.latency.add((now_s - self._ring_pub_s[slot]) * 1e6)
+
     def begin(self, now_s: float) -> None:
         """Mark the current state as published (pending) at wall time ``now_s``."""
         if not self.started:
@@ -204,6 +264,7 @@ class SimStepper:
             js.has_command = False
             js.tau_nm = 0.0
         self._q_hold = self.sim.q_rad
+        self.safety.release()
         self.begin(now_s)
 
     # ----------------------------------------------------------------------------------------------
@@ -243,6 +304,7 @@ class SimStepper:
                 elif n in self.controlled and not js.answered:
                     js.answered = True
                     self._waiting -= 1
+                self._answered(i, stamp_ns, now_s)
             return OfferResult(None, events=events)
         # Realtime: latest command wins, whatever state it answers (counted at the step).
         if stamp_ns > self.sim.t_ns:
@@ -252,11 +314,13 @@ class SimStepper:
             if stamp_ns < js.last_stamp_ns:
                 return OfferResult("stale_stamp", f"stamp {stamp_ns} ns for {n} is older than its last command ({js.last_stamp_ns} ns)")
         for n, tau in zip(names, effort_nm):
-            js = self.joints[self.index[n]]
+            i = self.index[n]
+            js = self.joints[i]
             js.tau_nm, js.has_command, js.last_stamp_ns, js.last_wall_s = float(tau), True, stamp_ns, now_s
             js.brake = False if n not in self.controlled else js.brake
             if js.timed_out:
                 events.append(self._readopt(n, js, answered=True))
+            self._answered(i, stamp_ns, now_s)
         return OfferResult(None, events=events)
 
     def _readopt(self, name: str, js: _JointState, *, answered: bool) -> TimeoutEvent:
@@ -320,28 +384,74 @@ class SimStepper:
                 continue
             tau[i] = js.tau_nm
         if braking:
-            q, qd = self.sim.q_rad, self.sim.qd_rad
-            g = self.sim.dynamics.gravity_torque(q)
+            targets = self._targets
             for i in braking:
                 js = self.joints[i]
-                target = js.fault_q_rad if js.timed_out else self._q_hold[i]
-                t = g[i] + self.kp[i] * (target - q[i]) - self.kd[i] * qd[i]
-                tau[i] = min(max(t, -self._tau_max[i]), self._tau_max[i])
+                targets[i] = js.fault_q_rad if js.timed_out else self._q_hold[i]
+            self.brake.apply(self.sim, tau, braking, targets)
         return tau
 
     def advance(self, now_s: float) -> np.ndarray:
-        """Apply :meth:`torque`, step the simulator once, and make the next state pending."""
+        """Apply :meth:`torque` through the safety layer, step once, and make the next state pending.
+
+        ``now_s`` is the wall time the step is executed at; in realtime it is checked against the
+        step's deadline (module docstring).
+        """
         if not self.lockstep:
             stamp = self.sim.t_ns
+            dt = self.sim.dt_s
+            if now_s - (self.started_at_s + (self.sim.step_index + 1) * dt) > dt + 1e-9:
+                self.overruns += 1
+            complete = True
             for i in self._ctrl_idx:
                 js = self.joints[i]
                 if not js.has_command:
                     js.missing += 1
+                    complete = False
                 elif js.last_stamp_ns != stamp:
-                    js.late += 1
-        applied = self.sim.step(self.torque())
+                    complete = False
+                    if not js.timed_out:
+                        js.late += 1
+            if not complete:
+                self.deadline_misses += 1
+        if not self.safety.stopping:
+            for i in self._ctrl_idx:
+                js = self.joints[i]
+                if js.timed_out or not js.has_command:
+                    js.uncontrolled_steps += 1
+        applied = self.safety.step(self.sim, self.torque())
+        if self.first_step_wall_s is None:
+            self.first_step_wall_s = now_s
+        self.last_step_wall_s = now_s
         self.begin(now_s)
         return applied
+
+    @property
+    def late_commands(self) -> int:
+        """Steps, summed over the controlled joints, that applied a command answering an older state."""
+        return sum(self.joints[i].late for i in self._ctrl_idx)
+
+    @property
+    def stepping_wall_s(self) -> float:
+        """Wall time from the publication of state 0 to the last step (0 before the first step).
+
+        ``steps * dt / stepping_wall_s`` is the real-time factor.
+        """
+        if not self.started or self.last_step_wall_s is None:
+            return 0.0
+        return self.last_step_wall_s - self.started_at_s
+
+    def uncontrolled_s(self) -> dict[str, float]:
+        """Per controlled joint, the simulated time it spent without control (module docstring)."""
+        dt = self.sim.dt_s
+        return {self.joint_names[i]: self.joints[i].uncontrolled_steps * dt for i in self._ctrl_idx}
+
+    def verdict(self) -> Verdict:
+        """The run's verdict so far (:func:`puma_sim.run_health.judge_run`)."""
+        return judge_run(limits=self.limits, lockstep=self.lockstep, steps=self.sim.step_index,
+                         total_steps=self.total_steps, deadline_misses=self.deadline_misses,
+                         uncontrolled_s=self.uncontrolled_s(), safety_trip=self.safety.trip,
+                         controlled=self.controlled)
 
     def counts(self) -> dict[str, dict[str, int]]:
         """Per-joint counters: timeouts, late and missing commands."""
@@ -350,3 +460,37 @@ class SimStepper:
             "late": {n: js.late for n, js in zip(self.joint_names, self.joints)},
             "missing": {n: js.missing for n, js in zip(self.joint_names, self.joints)},
         }
+
+    def diagnostics(self) -> list[tuple[str, str]]:
+        """The simulator core's part of the main ``/diagnostics`` status, as :class:`SimDiag` key/values."""
+        sim = self.sim
+        verdict = self.verdict()
+        trip = self.safety.trip
+        lat = self.latency
+        timed_out = self.timed_out
+        values: list[tuple[str, object]] = [
+            (SimDiag.STEPS, sim.step_index), (SimDiag.TOTAL_STEPS, self.total_steps),
+            (SimDiag.STATE_STAMP_NS, sim.t_ns), (SimDiag.STEPPING, "lockstep" if self.lockstep else "realtime"),
+            (SimDiag.STARTED, int(self.started)), (SimDiag.FINISHED, int(self.finished)),
+            (SimDiag.STEPPING_WALL_S, f"{self.stepping_wall_s:.6f}"),
+            (SimDiag.DEADLINE_MISSES, self.deadline_misses), (SimDiag.LATE_COMMANDS, self.late_commands),
+            (SimDiag.OVERRUNS, self.overruns), (SimDiag.LATENCY_SAMPLES, lat.count),
+            (SimDiag.LATENCY_P50_US, f"{lat.percentile(50):.1f}"), (SimDiag.LATENCY_P99_US, f"{lat.percentile(99):.1f}"),
+            (SimDiag.LATENCY_MAX_US, f"{lat.max_us if lat.count else float('nan'):.1f}"),
+            (SimDiag.SAFETY_TRIPPED, int(trip is not None)), (SimDiag.SAFETY_REASON, trip.reason if trip else ""),
+            (SimDiag.SAFETY_TIME_S, f"{trip.t_s:.6f}" if trip else ""),
+            (SimDiag.VALID, int(verdict.valid)), (SimDiag.INVALID_REASONS, verdict.text()),
+            (SimDiag.TIMED_OUT, ",".join(timed_out)),
+            (SimDiag.BRAKING, ",".join(j for j in timed_out if self.joints[self.index[j]].brake)),
+        ]
+        dt = sim.dt_s
+        for i, j in enumerate(self.joint_names):
+            js = self.joints[i]
+            values += [
+                (SimDiag.per_joint(SimDiag.TIMEOUTS, j), js.timeouts),
+                (SimDiag.per_joint(SimDiag.SATURATION, j), int(sim.saturation_counts[i])),
+                (SimDiag.per_joint(SimDiag.VELOCITY_LIMIT, j), int(sim.velocity_limit_counts[i])),
+                (SimDiag.per_joint(SimDiag.LATE, j), js.late), (SimDiag.per_joint(SimDiag.MISSING, j), js.missing),
+                (SimDiag.per_joint(SimDiag.UNCONTROLLED_S, j), f"{js.uncontrolled_steps * dt:.6f}"),
+            ]
+        return [(k, str(v)) for k, v in values]
