@@ -127,11 +127,11 @@ class SafetyLayer:
             name = self.joint_names[i]
             if fast[i]:
                 sign = "> " if qd[i] > 0 else "< -"
-                parts.append(f"{name} velocity {qd[i]:.3g} rad/s {sign}{self.qd_max_rad_s[i]:g}")
+                parts.append(f"{name} velocity {qd[i]:.4g} rad/s {sign}{self.qd_max_rad_s[i]:g}")
             if low[i]:
-                parts.append(f"{name} position {q[i]:.4g} rad < {self.q_min_rad[i]:.4g}")
+                parts.append(f"{name} position {q[i]:.5g} rad < {self.q_min_rad[i]:.5g}")
             if high[i]:
-                parts.append(f"{name} position {q[i]:.4g} rad > {self.q_max_rad[i]:.4g}")
+                parts.append(f"{name} position {q[i]:.5g} rad > {self.q_max_rad[i]:.5g}")
         self.trip = SafetyTrip(t_s=sim.t_ns * 1e-9, step=sim.step_index,
                                joints=tuple(self.joint_names[i] for i in np.flatnonzero(bad)), detail=", ".join(parts))
         self._target = np.clip(q, self.q_min_rad, self.q_max_rad)
