@@ -133,6 +133,8 @@ class ArmSimulator:
     velocity_limit_counts : numpy.ndarray of int
         Per joint, the number of steps that ended above ``qd_max``. The plant itself does not clamp;
         :class:`puma_sim.safety.SafetyLayer` stops the arm at the first such step.
+    beyond_limits : bool
+        Whether the current state is beyond a position limit or ``qd_max`` (set by each step).
     last_tau_applied_nm : numpy.ndarray
         The (saturated) torque applied in the last step.
     """
@@ -160,6 +162,9 @@ class ArmSimulator:
         self._tau_max = np.asarray(robot.tau_max_nm, dtype=float).copy()
         self._tau_min = -self._tau_max
         self._qd_max = np.asarray(robot.qd_max_rad_s, dtype=float).copy()
+        self._q_min = np.asarray(robot.q_min_rad, dtype=float).copy()
+        self._q_max = np.asarray(robot.q_max_rad, dtype=float).copy()
+        self.beyond_limits = False
         self._model = dynamics.model
         self._data = dynamics.data
         self._friction = dynamics.friction
@@ -197,6 +202,7 @@ class ArmSimulator:
         self._q = self._q0.copy()
         self._qd = self._qd0.copy()
         self.last_tau_applied_nm = np.zeros(self.nq)
+        self.beyond_limits = False
         self._meas_step = -1
         self._meas: tuple[np.ndarray, np.ndarray] | None = None
         if self.measurement is not None:
@@ -252,6 +258,9 @@ class ArmSimulator:
         np.greater(tmp, self._qd_max, out=flags)
         if flags.any():
             self.velocity_limit_counts += flags
+            self.beyond_limits = True
+        else:
+            self.beyond_limits = bool(np.any(q < self._q_min) or np.any(q > self._q_max))
         self.step_index += 1
         applied = tau.copy()
         self.last_tau_applied_nm = applied

@@ -110,7 +110,7 @@ class SafetyLayer:
             self.brake.apply(sim, self._tau, self._all, self._target)
             tau_cmd_nm = self._tau
         applied = sim.step(tau_cmd_nm)
-        if self.trip is None:
+        if self.trip is None and sim.beyond_limits:
             self.check(sim)
         return applied
 
