@@ -52,8 +52,8 @@ from gpc_msgs_py.messages import parse_effort_command
 from gpc_msgs_py.node_runtime import ConfigError, Rejections, check_overrides, declare_parameters, run_node
 from gpc_msgs_py.qos import CLOCK_QOS, COMMAND_QOS, STATE_QOS, STATUS_QOS
 from puma_sim.parameters import MODEL_PARAMETERS, PARAMETERS
-from puma_sim.setup_from_parameters import SimParameterError, simulator_from_parameters
 from puma_sim.run_health import RunLimits
+from puma_sim.setup_from_parameters import SimParameterError, simulator_from_parameters
 from puma_sim.stepping import SimStepper, TimeoutEvent
 
 WATCHDOG_PERIOD_S = 0.01

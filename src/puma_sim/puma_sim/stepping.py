@@ -43,8 +43,8 @@ Command timeout (safe policy)
     (``T_h = hold_steps dt``, ``a_h`` its acceleration under the held torque), then the critically damped
     brake adds at most ``|qd_b| / (e wn)`` (< 0.02 rad per rad/s of speed ``qd_b`` at brake start) plus the
     offset caused by the other joints' coupling torques. For the paper's moves (below 0.1 rad/s) this keeps
-    the joint within a few milliradians of where the fault began; ``tests/test_puma_sim_node.py`` checks
-    < 0.05 rad.
+    the joint within a few milliradians of where the fault began; ``tests/test_puma_sim_node.py`` holds a
+    moving joint (0.67 rad/s at the fault) to this bound.
 
 Joints not in ``controlled`` are held by the same brake at their initial position until a command for
 them arrives; then their latest command is applied (zero-order hold).
