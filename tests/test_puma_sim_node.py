@@ -437,6 +437,37 @@ def test_realtime_answered_run_reports_latency_and_a_consistent_verdict(rclpy_co
         client.close()
 
 
+def test_realtime_stall_is_counted_as_overruns_and_caught_up(rclpy_context, start_node) -> None:
+    """The simulator process is stopped (SIGSTOP) for 1 s mid-run: the steps it owes are overruns, taken at
+    once when it resumes, every state still published, and simulated time back on the wall clock.
+
+    Without the catch-up the run would take at least ``n dt + stall`` of wall time.
+    """
+    import os
+    import signal
+    import time
+
+    n, stall_s = 200, 1.0
+    proc = start_node(sim_argv(n * DT, "-p", "stepping:=realtime", "-p", "max_deadline_miss_ratio:=1.0",
+                               "-p", "max_uncontrolled_time:=60.0", "-p", "command_timeout:=30.0"))
+    client = SimClient(rclpy_context)
+    try:
+        wait_until(lambda: len(client.states) >= 50, 60.0, "state 50", poll=client.spin)
+        os.kill(proc.proc.pid, signal.SIGSTOP)
+        resume_at = time.monotonic() + stall_s
+        wait_until(lambda: time.monotonic() >= resume_at, 2 * stall_s, "the stall", poll=client.spin)
+        os.kill(proc.proc.pid, signal.SIGCONT)
+        rc = run_until_exit(proc, client, 60.0)
+        assert rc == EXIT_OK, proc.output[-3000:]
+        d = client.diag
+        assert client.unique_stamps() == [k * DT_NS for k in range(n + 1)]
+        assert int(d[SimDiag.OVERRUNS]) >= round(stall_s / DT) - 2
+        assert int(d[SimDiag.DEADLINE_MISSES]) >= round(stall_s / DT) - 2   # no answers within a burst
+        assert float(d[SimDiag.STEPPING_WALL_S]) < n * DT + 0.5 * stall_s
+    finally:
+        client.close()
+
+
 @pytest.mark.parametrize(
     ("args", "match"),
     [
