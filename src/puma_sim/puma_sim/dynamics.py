@@ -15,12 +15,12 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 import pinocchio as pin
 
+from puma_sim.parameters import INTEGRATORS
 from puma_sim.robot import FLANGE_FRAME_NAME, RobotDescription, build_pinocchio_model, check_positions
 
 if TYPE_CHECKING:
     from puma_sim.measurement import MeasurementModel
 
-INTEGRATORS = ("semi_implicit_euler", "rk4")
 
 
 class ArmDynamics:
@@ -126,9 +126,15 @@ class ArmSimulator:
     Attributes
     ----------
     saturation_counts : numpy.ndarray of int
-        Per joint, the number of steps whose command exceeded ``tau_max`` and was clipped.
+        Per joint, the number of steps whose command exceeded ``tau_max`` and was saturated at it.
+    saturated_last_step : bool
+        Whether the last step saturated any joint's command (then ``last_saturated_command_nm``
+        holds that command, as given).
     velocity_limit_counts : numpy.ndarray of int
-        Per joint, the number of steps that ended above ``qd_max`` (reported, not clamped).
+        Per joint, the number of steps that ended above ``qd_max``. The plant itself does not clamp;
+        :class:`puma_sim.safety.SafetyLayer` stops the arm at the first such step.
+    beyond_limits : bool
+        Whether the current state is beyond a position limit or ``qd_max`` (set by each step).
     last_tau_applied_nm : numpy.ndarray
         The (saturated) torque applied in the last step.
     """
@@ -156,6 +162,9 @@ class ArmSimulator:
         self._tau_max = np.asarray(robot.tau_max_nm, dtype=float).copy()
         self._tau_min = -self._tau_max
         self._qd_max = np.asarray(robot.qd_max_rad_s, dtype=float).copy()
+        self._q_min = np.asarray(robot.q_min_rad, dtype=float).copy()
+        self._q_max = np.asarray(robot.q_max_rad, dtype=float).copy()
+        self.beyond_limits = False
         self._model = dynamics.model
         self._data = dynamics.data
         self._friction = dynamics.friction
@@ -165,6 +174,8 @@ class ArmSimulator:
         self._euler = integrator == "semi_implicit_euler"
         self.step_index = 0
         self.saturation_counts = np.zeros(self.nq, dtype=np.int64)
+        self.saturated_last_step = False
+        self.last_saturated_command_nm = np.zeros(self.nq)
         self.velocity_limit_counts = np.zeros(self.nq, dtype=np.int64)
         self.reset()
 
@@ -191,6 +202,7 @@ class ArmSimulator:
         self._q = self._q0.copy()
         self._qd = self._qd0.copy()
         self.last_tau_applied_nm = np.zeros(self.nq)
+        self.beyond_limits = False
         self._meas_step = -1
         self._meas: tuple[np.ndarray, np.ndarray] | None = None
         if self.measurement is not None:
@@ -204,6 +216,10 @@ class ArmSimulator:
     def step(self, tau_cmd_nm: Sequence[float] | np.ndarray) -> np.ndarray:
         """Saturate ``tau_cmd_nm`` at +-tau_max, integrate one ``dt`` and return the applied torque.
 
+        The saturation is the drive's current limit: a command beyond it is applied at the limit and
+        counted (``saturation_counts``), never refused. The node and the offline engine both step
+        through here, so they saturate alike.
+
         Raises
         ------
         ValueError
@@ -214,10 +230,13 @@ class ArmSimulator:
         np.minimum(cmd, self._tau_max, out=tau)
         np.maximum(tau, self._tau_min, out=tau)
         np.not_equal(tau, cmd, out=flags)
-        if flags.any():
+        saturated = bool(flags.any())
+        if saturated:
             if np.isnan(tau).any():
                 raise ValueError(f"tau_cmd_nm={cmd.tolist()} contains NaN")
             self.saturation_counts += flags
+            self.last_saturated_command_nm = np.array(cmd, dtype=float)
+        self.saturated_last_step = saturated
         dt = self.dt_s
         q, qd = self._q, self._qd
         if self._euler:
@@ -239,6 +258,9 @@ class ArmSimulator:
         np.greater(tmp, self._qd_max, out=flags)
         if flags.any():
             self.velocity_limit_counts += flags
+            self.beyond_limits = True
+        else:
+            self.beyond_limits = bool(np.any(q < self._q_min) or np.any(q > self._q_max))
         self.step_index += 1
         applied = tau.copy()
         self.last_tau_applied_nm = applied

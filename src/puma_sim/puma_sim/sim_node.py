@@ -4,7 +4,18 @@ Publishes ``/joint_states`` (measured position and velocity; effort = torque app
 led to this state; ``header.stamp`` = ``k * dt`` of state k), ``/clock`` (every state), ``/flange_pose``
 (every ``flange_pose_every`` states), ``/sim/true_joint_states`` (only with the measurement model on) and
 ``/diagnostics`` (1 Hz, plus one message at each timeout start and end). Serves ``/puma_sim/reset``.
-Takes ``/effort_commands`` by the contract (:func:`gpc_msgs_py.messages.make_effort_command`).
+Takes ``/effort_commands`` by the contract (:func:`gpc_msgs_py.messages.make_effort_command`). A
+command beyond a joint's actuator limit is saturated at the limit (as a drive's current limit does),
+counted (``saturation.<joint>``) and warned about at most every ``SATURATION_WARN_PERIOD_S``; non-finite
+values, unknown joints, wrong lengths and stamps that answer no state are rejected and counted.
+
+The main ``/diagnostics`` status (name :data:`gpc_msgs_py.contract.SIM_STATUS_NAME`) carries the keys of
+:class:`gpc_msgs_py.contract.SimDiag`: progress, deadline misses, late commands, overruns, the
+state-to-command latency, the safety layer and the run's verdict. In ``realtime`` the step leaving
+state k is taken at its wall-clock deadline ``t0 + (k + 1) dt`` (the loop catches up after an overrun).
+When the run ends, the final status carries the verdict; an invalid run (the safety layer stopped the
+arm, too many deadline misses, a joint without control too long: :mod:`puma_sim.run_health`) is logged
+as ``run invalid: <reasons>`` and the node exits with :data:`gpc_msgs_py.contract.EXIT_RUN_INVALID`.
 
 Stepping, timeouts and the safe policy are in :mod:`puma_sim.stepping`. In ``lockstep`` the step runs
 inside the command callback that completes the set of answers, so the loop costs one callback per
@@ -33,22 +44,23 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from gpc_msgs_py.contract import (
-    BASE_FRAME, CLOCK_TOPIC, DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, FLANGE_POSE_TOPIC, JOINT_NAMES,
-    JOINT_STATES_TOPIC, SIM_RESET_SERVICE, TRUE_JOINT_STATES_TOPIC,
+    BASE_FRAME, CLOCK_TOPIC, DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, EXIT_OK, EXIT_RUN_INVALID, FLANGE_POSE_TOPIC,
+    JOINT_NAMES, JOINT_STATES_TOPIC, SIM_RESET_SERVICE, SIM_STATUS_NAME, TRUE_JOINT_STATES_TOPIC, SimDiag,
 )
 from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.messages import parse_effort_command
-from gpc_msgs_py.node_runtime import ConfigError, Rejections, descriptor, run_node
+from gpc_msgs_py.node_runtime import ConfigError, Rejections, check_overrides, declare_parameters, run_node
 from gpc_msgs_py.qos import CLOCK_QOS, COMMAND_QOS, STATE_QOS, STATUS_QOS
-from puma_sim.setup_from_parameters import (
-    MODEL_PARAMETER_DEFAULTS, Q_INITIAL_TABLE_II, SimParameterError, simulator_from_parameters,
-)
+from puma_sim.parameters import MODEL_PARAMETERS, PARAMETERS
+from puma_sim.run_health import RunLimits
+from puma_sim.setup_from_parameters import SimParameterError, simulator_from_parameters
 from puma_sim.stepping import SimStepper, TimeoutEvent
 
-STEPPING_MODES = ("lockstep", "realtime")
 WATCHDOG_PERIOD_S = 0.01
 FINISH_LINGER_S = 0.25
 MAX_FREE_RUN_STEPS_PER_TICK = 200
+MAX_CATCH_UP_STEPS_PER_TICK = 200
+SATURATION_WARN_PERIOD_S = 2.0
 
 
 def classify_message_error(text: str) -> str:
@@ -59,8 +71,6 @@ def classify_message_error(text: str) -> str:
         return "length_mismatch"
     if "not finite" in text:
         return "non_finite"
-    if "exceeds the limit" in text:
-        return "out_of_limit"
     return "malformed"
 
 
@@ -70,8 +80,10 @@ class PumaSimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("puma_sim", **kwargs)
         self.done = False
+        self.exit_code = EXIT_OK
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._declare()
+        declare_parameters(self, PARAMETERS)
+        check_overrides(self)
         self._configure()
         self.rejections = Rejections(self)
         self._republished = 0
@@ -79,6 +91,8 @@ class PumaSimNode(Node):
         self._gate_open_at: float | None = None
         self._last_publish_s = 0.0
         self._last_rejections_total = 0
+        self._last_saturation_warn_s = -math.inf
+        self._trip_reported = False
 
         self._js_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, STATE_QOS)
         self._clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
@@ -103,54 +117,23 @@ class PumaSimNode(Node):
             f"payload {self.robot.payload_mass_kg:g} kg, controlled {list(self.stepper.controlled)}")
 
     # ---------------------------------------------------------------------------------------------- setup
-    def _declare(self) -> None:
-        d = descriptor
-        self.declare_parameter("dt", 1e-3, d("simulation step (s)", read_only=True, float_range=(1e-5, 0.1)))
-        self.declare_parameter("duration", 10.0, d("simulated time to run (s); 0 = until stopped", read_only=True, float_range=(0.0, 1e6)))
-        self.declare_parameter("initial_positions", Q_INITIAL_TABLE_II, d("initial joint angles (rad), one per joint, within the joint limits; default seed Table II", read_only=True))
-        self.declare_parameter("model_file", "", d("robot YAML ('' = share/puma_sim/config/puma560.yaml)", read_only=True))
-        self.declare_parameter("payload_mass", 5.0, d("point mass at the flange (kg)", read_only=True, float_range=(0.0, 50.0)))
-        self.declare_parameter("friction", False, d("viscous + smoothed Coulomb joint friction", read_only=True))
-        self.declare_parameter("armature", True, d("drive-train armature G^2 Jm on the mass-matrix diagonal", read_only=True))
-        self.declare_parameter("integrator", "semi_implicit_euler", d("semi_implicit_euler | rk4", read_only=True, constraints="one of semi_implicit_euler, rk4"))
-        self.declare_parameter("measurement.enabled", False, d("pass the state through the sensor model", read_only=True))
-        self.declare_parameter("measurement.counts_per_rev", [0.0] * 6, d("encoder counts per joint revolution (0 = ideal), one per joint", read_only=True))
-        self.declare_parameter("measurement.position_noise", 0.0, d("position noise std (rad)", read_only=True, float_range=(0.0, 1.0)))
-        self.declare_parameter("measurement.velocity_noise", 0.0, d("velocity noise std (rad/s)", read_only=True, float_range=(0.0, 10.0)))
-        self.declare_parameter("measurement.delay_steps", 0, d("measurement delay (steps)", read_only=True, int_range=(0, 1000)))
-        self.declare_parameter("measurement.seed", 0, d("noise seed", read_only=True, int_range=(0, 2**31 - 1)))
-        self.declare_parameter("stepping", "lockstep", d("lockstep | realtime", read_only=True, constraints="one of lockstep, realtime"))
-        self.declare_parameter("controlled_joints", list(JOINT_NAMES), d("joints whose commands are waited for / watched", read_only=True))
-        self.declare_parameter("command_timeout", 0.5, d("wall time (s) after which a silent controlled joint is timed out", float_range=(0.01, 60.0)))
-        self.declare_parameter("hold_steps", 20, d("steps the last command is held after a timeout, before braking", int_range=(0, 1_000_000)))
-        self.declare_parameter("republish_period", 0.05, d("re-publish an unanswered state after this wall time (s)", float_range=(0.001, 10.0)))
-        self.declare_parameter("wait_for_subscribers", [], d("start gate: entries 'topic:count'; state 0 waits until each topic has count subscriptions", read_only=True, dynamic_typing=True))
-        self.declare_parameter("start_settle", 0.2, d("wall time (s) waited after the start gate opens", read_only=True, float_range=(0.0, 60.0)))
-        self.declare_parameter("clock_every", 1, d("publish /clock every N states (>= 1); every node with use_sim_time "
-                                                   "receives each one, so a larger N saves CPU in lockstep", int_range=(1, 1_000_000)))
-        self.declare_parameter("flange_pose_every", 10, d("publish /flange_pose every N states (0 = never)", int_range=(0, 1_000_000)))
-
     def _p(self, name: str) -> Any:
         return self.get_parameter(name).value
 
     def _configure(self) -> None:
         dt = float(self._p("dt"))
         duration = float(self._p("duration"))
-        if not (math.isfinite(duration) and duration >= 0.0):
-            raise ConfigError(f"duration={duration!r} must be >= 0 s")
         steps = round(duration / dt)
         if duration > 0.0 and abs(steps * dt - duration) > 1e-9 * max(1.0, duration):
             self.get_logger().warning(f"duration={duration:g} s is not a multiple of dt={dt:g} s; running {steps} steps")
         try:
-            self.sim = simulator_from_parameters({name: self._p(name) for name in MODEL_PARAMETER_DEFAULTS})
+            self.sim = simulator_from_parameters({name: self._p(name) for name in MODEL_PARAMETERS})
         except SimParameterError as exc:
             raise ConfigError(str(exc)) from None
         self.dynamics = self.sim.dynamics
         self.robot = self.dynamics.robot
         self.measurement_on = self.sim.measurement is not None
         self.stepping = self._p("stepping")
-        if self.stepping not in STEPPING_MODES:
-            raise ConfigError(f"stepping={self.stepping!r} must be one of {list(STEPPING_MODES)}")
         controlled = list(self._p("controlled_joints"))
         bad = [j for j in controlled if j not in JOINT_NAMES]
         if bad or not controlled or len(set(controlled)) != len(controlled):
@@ -160,12 +143,14 @@ class PumaSimNode(Node):
         self.stepper = SimStepper(
             self.sim, joint_names=JOINT_NAMES, controlled=controlled, total_steps=steps,
             lockstep=self.stepping == "lockstep", command_timeout_s=float(self._p("command_timeout")),
-            hold_steps=int(self._p("hold_steps")))
+            hold_steps=int(self._p("hold_steps")),
+            limits=RunLimits(max_deadline_miss_ratio=float(self._p("max_deadline_miss_ratio")),
+                             max_uncontrolled_s=float(self._p("max_uncontrolled_time"))))
         self.republish_period = float(self._p("republish_period"))
         self.start_settle = float(self._p("start_settle"))
         self.flange_pose_every = int(self._p("flange_pose_every"))
         self.clock_every = int(self._p("clock_every"))
-        self._tau_limits = [float(x) for x in self.robot.tau_max_nm]
+        self._tau_limits = np.asarray(self.robot.tau_max_nm, dtype=float)
 
     @staticmethod
     def _parse_gate(value: Any) -> list[tuple[str, int]]:
@@ -182,18 +167,7 @@ class PumaSimNode(Node):
         return gate
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        for p in params:
-            v = p.value
-            if p.name == "command_timeout" and not (isinstance(v, float) and 0.01 <= v <= 60.0):
-                return SetParametersResult(successful=False, reason=f"command_timeout={v!r} must be in [0.01, 60] s")
-            if p.name == "hold_steps" and not (isinstance(v, int) and 0 <= v <= 1_000_000):
-                return SetParametersResult(successful=False, reason=f"hold_steps={v!r} must be an integer in [0, 1000000]")
-            if p.name == "republish_period" and not (isinstance(v, float) and 0.001 <= v <= 10.0):
-                return SetParametersResult(successful=False, reason=f"republish_period={v!r} must be in [0.001, 10] s")
-            if p.name == "clock_every" and not (isinstance(v, int) and v >= 1):
-                return SetParametersResult(successful=False, reason=f"clock_every={v!r} must be an integer >= 1")
-            if p.name == "flange_pose_every" and not (isinstance(v, int) and v >= 0):
-                return SetParametersResult(successful=False, reason=f"flange_pose_every={v!r} must be an integer >= 0")
+        # Types and ranges are enforced by the descriptors (puma_sim.parameters) before this runs.
         for p in params:
             if p.name == "command_timeout":
                 self.stepper.command_timeout_s = float(p.value)
@@ -233,6 +207,7 @@ class PumaSimNode(Node):
         if every > 0 and sim.step_index % every == 0:
             self._publish_pose(sec, nsec)
         self._last_publish_s = self._now_s()
+        self.stepper.state_published(self._last_publish_s)
 
     def _publish_pose(self, sec: int, nsec: int) -> None:
         import pinocchio as pin
@@ -249,34 +224,30 @@ class PumaSimNode(Node):
 
     def _status(self) -> DiagnosticStatus:
         st = self.stepper
-        counts = st.counts()
         timed_out = st.timed_out
         braking = [j for j in timed_out if st.joints[st.index[j]].brake]
         rej_total = self.rejections.total
-        if braking:
+        verdict = st.verdict()
+        if st.safety.tripped:
+            level, message = DiagnosticStatus.ERROR, f"safety stop: {st.safety.trip.reason}"
+        elif st.finished and not verdict.valid:
+            level, message = DiagnosticStatus.ERROR, f"run invalid: {verdict.text()}"
+        elif braking:
             level, message = DiagnosticStatus.ERROR, f"braking timed-out joints {braking}"
         elif timed_out:
             level, message = DiagnosticStatus.WARN, f"holding the last command of timed-out joints {timed_out}"
+        elif not verdict.valid:
+            level, message = DiagnosticStatus.WARN, f"run invalid so far: {verdict.text()}"
         elif rej_total > self._last_rejections_total:
             level, message = DiagnosticStatus.WARN, f"{rej_total - self._last_rejections_total} commands rejected since the last report"
         else:
             level, message = DiagnosticStatus.OK, "finished" if st.finished else ("running" if st.started else "waiting for the start gate")
         self._last_rejections_total = rej_total
-        values = [
-            ("steps", st.step_index), ("total_steps", st.total_steps), ("state_stamp_ns", self.sim.t_ns),
-            ("stepping", self.stepping), ("finished", int(st.finished)), ("started", int(st.started)),
-            ("republished", self._republished), ("rejected.total", rej_total),
-            ("timed_out", ",".join(timed_out)), ("braking", ",".join(braking)),
-        ]
-        values += [(f"rejected.{k}", v) for k, v in sorted(self.rejections.counts.items())]
-        for i, j in enumerate(JOINT_NAMES):
-            values += [
-                (f"timeouts.{j}", counts["timeouts"][j]), (f"saturation.{j}", int(self.sim.saturation_counts[i])),
-                (f"velocity_limit.{j}", int(self.sim.velocity_limit_counts[i])),
-                (f"late.{j}", counts["late"][j]), (f"missing.{j}", counts["missing"][j]),
-            ]
-        return DiagnosticStatus(level=level, name="puma_sim", message=message, hardware_id=self.robot.name,
-                                values=[KeyValue(key=k, value=str(v)) for k, v in values])
+        values = st.diagnostics()
+        values += [(SimDiag.REPUBLISHED, str(self._republished)), (SimDiag.REJECTED_TOTAL, str(rej_total))]
+        values += [(f"{SimDiag.REJECTED}.{k}", str(v)) for k, v in sorted(self.rejections.counts.items())]
+        return DiagnosticStatus(level=level, name=SIM_STATUS_NAME, message=message, hardware_id=self.robot.name,
+                                values=[KeyValue(key=k, value=v) for k, v in values])
 
     def _publish_diagnostics(self, extra: list[DiagnosticStatus] | None = None) -> None:
         msg = DiagnosticArray()
@@ -304,18 +275,43 @@ class PumaSimNode(Node):
 
     # ---------------------------------------------------------------------------------------------- stepping
     def _step_and_publish(self, now_s: float) -> None:
-        self.stepper.advance(now_s)
+        st = self.stepper
+        st.advance(now_s)
         self._publish_state()
-        if self.stepper.finished:
+        if self.sim.saturated_last_step:
+            self._warn_saturation(now_s)
+        if st.safety.tripped and not self._trip_reported:
+            self._trip_reported = True
+            self.get_logger().error(f"safety stop: {st.safety.trip.reason}; braking every joint")
+            self._publish_diagnostics()
+        if st.finished:
             self._finish(now_s)
+
+    def _warn_saturation(self, now_s: float) -> None:
+        if now_s - self._last_saturation_warn_s < SATURATION_WARN_PERIOD_S:
+            return
+        self._last_saturation_warn_s = now_s
+        cmd = self.sim.last_saturated_command_nm
+        parts = [f"{j} {cmd[i]:.4g} N m at +-{self._tau_limits[i]:g} ({int(self.sim.saturation_counts[i])} saturated steps so far)"
+                 for i, j in enumerate(JOINT_NAMES) if abs(cmd[i]) > self._tau_limits[i]]
+        self.get_logger().warning("command beyond the actuator limit, saturated: " + ", ".join(parts))
 
     def _finish(self, now_s: float) -> None:
         if self._finished_at is None:
             self._finished_at = now_s
             if self._rt_timer is not None:
                 self._rt_timer.cancel()
+            st = self.stepper
+            self.get_logger().info(f"finished {st.step_index} steps ({self.sim.t_ns * 1e-9:g} s simulated)")
+            self.get_logger().info(
+                f"stepping took {st.stepping_wall_s:.3f} s wall; deadline misses {st.deadline_misses}, late commands "
+                f"{st.late_commands}, overruns {st.overruns}; latency p50/p99/max {st.latency.percentile(50):.0f}/"
+                f"{st.latency.percentile(99):.0f}/{st.latency.max_us:.0f} us over {st.latency.count} states")
+            verdict = st.verdict()
+            if not verdict.valid:
+                self.get_logger().error(f"run invalid: {verdict.text()}")
+                self.exit_code = EXIT_RUN_INVALID
             self._publish_diagnostics()
-            self.get_logger().info(f"finished {self.stepper.step_index} steps ({self.sim.t_ns * 1e-9:g} s simulated)")
 
     def _on_command(self, msg: JointState) -> None:
         st = self.stepper
@@ -324,7 +320,7 @@ class PumaSimNode(Node):
                 self.rejections.reject("unknown_stamp", "command before state 0 was published")
             return
         try:
-            cmd = parse_effort_command(msg, known_joints=JOINT_NAMES, effort_limits_nm=self._tau_limits)
+            cmd = parse_effort_command(msg, known_joints=JOINT_NAMES)
         except MessageError as exc:
             self.rejections.reject(classify_message_error(str(exc)), str(exc))
             return
@@ -380,7 +376,11 @@ class PumaSimNode(Node):
         if self._finished_at is not None:
             return
         now = self._now_s()
-        self._step_and_publish(now)
+        st = self.stepper
+        for _ in range(min(st.realtime_steps_due(now), MAX_CATCH_UP_STEPS_PER_TICK)):
+            self._step_and_publish(now)
+            if self._finished_at is not None:
+                return
 
     def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.sim.reset()
