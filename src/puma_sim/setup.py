@@ -13,6 +13,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         (os.path.join('share', PACKAGE), ['package.xml']),
         (os.path.join('share', PACKAGE, 'config'), sorted(glob(os.path.join('config', '*')))),
+        (os.path.join('share', PACKAGE, 'urdf'), sorted(glob(os.path.join('urdf', '*.urdf')))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -23,6 +24,8 @@ setup(
     entry_points={
         'console_scripts': [
             'puma_sim = puma_sim.sim_node:main',
+            'puma_urdf = puma_sim.urdf:main',
+            'robot_state_publisher = puma_sim.state_publisher_node:main',
         ],
     },
 )
