@@ -1,0 +1,132 @@
+"""``robot_state_publisher``: /tf from /joint_states and the URDF, and the latched /robot_description.
+
+Thin node over :class:`puma_sim.kinematic_tree.KinematicTree`, doing what ROS 2's
+robot_state_publisher does for this stack:
+
+- publishes the URDF text once on ``/robot_description`` (std_msgs/String, reliable, transient local,
+  depth 1), so a late subscriber (Foxglove, the recorder) still receives it;
+- subscribes ``/joint_states`` in raw mode and reads only the header stamp from the CDR bytes; a state
+  whose stamp enters a new ``1/publish_frequency`` interval is deserialised and its transforms are sent on
+  ``/tf`` (tf2_msgs/TFMessage, one message holding every joint's parent-to-child transform, stamped with
+  the state's stamp). Re-published lockstep states (same stamp) are not sent twice;
+- the fixed ``flange`` joint is sent on ``/tf`` with every message too (robot_state_publisher would
+  put it on ``/tf_static``), so each /tf message holds the whole chain ``base_link`` … ``flange``;
+- a state missing a joint of the description is counted and logged (throttled), never published;
+- ``/diagnostics`` at 1 Hz: states received, /tf messages sent, states rejected.
+"""
+from __future__ import annotations
+
+import struct
+import sys
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TransformStamped
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC
+from gpc_msgs_py.node_runtime import ConfigError, Rejections, check_overrides, declare_parameters, run_node
+from gpc_msgs_py.qos import LATCHED_QOS, STATUS_QOS
+from puma_sim.kinematic_tree import KinematicTree, KinematicTreeError
+from puma_sim.state_publisher_parameters import PARAMETERS, ROBOT_DESCRIPTION_TOPIC, TF_TOPIC
+from puma_sim.urdf import UrdfError, read_urdf
+
+try:
+    from tf2_msgs.msg import TFMessage
+except ImportError:  # pragma: no cover - scripts/setup builds tf2_msgs when no ROS install provides it
+    TFMessage = None
+
+TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+"""/tf as tf2's TransformBroadcaster offers it (reliable, volatile, depth 100)."""
+JOINT_STATES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+_STAMP = struct.Struct("<iI")
+DIAGNOSTICS_PERIOD_S = 1.0
+
+
+def header_stamp_ns(cdr: bytes) -> int:
+    """Stamp (ns) of a serialised message whose first field is a std_msgs/Header (little-endian CDR)."""
+    if len(cdr) < 12 or cdr[1] != 0x01:
+        raise ValueError(f"not a little-endian CDR message with a header ({len(cdr)} bytes)")
+    sec, nsec = _STAMP.unpack_from(cdr, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+class StatePublisherNode(Node):
+    """Publish the arm's /tf from /joint_states and its URDF on /robot_description."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(PARAMETERS.label.lstrip("/"), **kwargs)
+        declare_parameters(self, PARAMETERS)
+        check_overrides(self)
+        if TFMessage is None:
+            raise ConfigError("tf2_msgs is not importable: run scripts/setup (it builds tf2_msgs) or source a ROS install")
+        source = str(self.get_parameter("robot_description").value)
+        try:
+            self.urdf = read_urdf(source)
+            self.tree = KinematicTree.from_urdf(self.urdf)
+        except (UrdfError, KinematicTreeError) as exc:
+            raise ConfigError(f"robot_description: {exc}") from None
+        self.period_ns = max(1, round(1e9 / float(self.get_parameter("publish_frequency").value)))
+        self._last_bucket: int | None = None
+        self.received = 0
+        self.sent = 0
+        self.rejections = Rejections(self)
+        self._msg = TFMessage(transforms=[TransformStamped() for _ in self.tree.joints])
+        for ts, joint in zip(self._msg.transforms, self.tree.joints):
+            ts.header.frame_id, ts.child_frame_id = joint.parent, joint.child
+
+        self.description_pub = self.create_publisher(String, ROBOT_DESCRIPTION_TOPIC, LATCHED_QOS)
+        self.description_pub.publish(String(data=self.urdf))
+        self.tf_pub = self.create_publisher(TFMessage, TF_TOPIC, TF_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS)
+        self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_state, JOINT_STATES_QOS, raw=True)
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        self.get_logger().info(
+            f"publishing /tf of {len(self.tree.joints)} joints ({self.tree.root} -> {self.tree.joints[-1].child}) "
+            f"at {1e9 / self.period_ns:g} Hz of state time")
+
+    def _on_state(self, cdr: bytes) -> None:
+        self.received += 1
+        try:
+            stamp_ns = header_stamp_ns(cdr)
+        except ValueError as exc:
+            self.rejections.reject("malformed", str(exc))
+            return
+        bucket = stamp_ns // self.period_ns
+        if bucket == self._last_bucket:
+            return
+        msg = deserialize_message(cdr, JointState)
+        q = self.tree.positions_from_names(msg.name, msg.position)
+        if q is None:
+            self.rejections.reject("incomplete", f"state at {stamp_ns} ns lacks a finite position of one of {list(self.tree.movable)}")
+            return
+        self._last_bucket = bucket
+        for ts, t in zip(self._msg.transforms, self.tree.transforms(q)):
+            ts.header.stamp = msg.header.stamp
+            tr, rot = ts.transform.translation, ts.transform.rotation
+            tr.x, tr.y, tr.z = float(t.translation[0]), float(t.translation[1]), float(t.translation[2])
+            rot.x, rot.y, rot.z, rot.w = (float(v) for v in t.rotation)
+        self.tf_pub.publish(self._msg)
+        self.sent += 1
+
+    def _publish_diagnostics(self) -> None:
+        values = {"states_received": self.received, "tf_published": self.sent, "rejected": self.rejections.total}
+        status = DiagnosticStatus(level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(),
+                                  message=f"{self.sent} /tf messages",
+                                  values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(arr)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of the ``robot_state_publisher`` executable."""
+    return run_node(StatePublisherNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
