@@ -27,6 +27,7 @@ setup(
             'mcap_recorder = gpc_bringup.recorder_node:main',
             'gpc_nominal_models = gpc_bringup.nominal_models:main',
             'gpc_param = gpc_bringup.param_client:main',
+            'foxglove_bridge = gpc_bringup.foxglove_bridge:main',
         ],
     },
 )
