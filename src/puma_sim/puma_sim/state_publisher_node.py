@@ -43,6 +43,8 @@ except ImportError:  # pragma: no cover - scripts/setup builds tf2_msgs when no 
 TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
 """/tf as tf2's TransformBroadcaster offers it (reliable, volatile, depth 100)."""
 JOINT_STATES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+"""Every state is taken (a callback each; taking the queue from a timer instead measured no cheaper: the
+middleware's receive thread wakes per message either way)."""
 _STAMP = struct.Struct("<iI")
 DIAGNOSTICS_PERIOD_S = 1.0
 
