@@ -23,6 +23,7 @@ from rostest_utils import wait_until
 SUBPROTOCOL = "foxglove.sdk.v1"
 N_STATES = 300
 OP_MESSAGE_DATA = 0x01
+OP_TIME = 0x02
 
 
 def _free_port() -> int:
@@ -39,6 +40,7 @@ class FoxgloveClient:
         self.server_info: dict[str, Any] = {}
         self.channels: dict[str, dict[str, Any]] = {}
         self.messages: dict[int, list[tuple[int, bytes]]] = {}
+        self.times: list[int] = []
 
     def pump(self, timeout_s: float = 0.05) -> None:
         """Handle every frame that arrives within ``timeout_s``."""
@@ -49,6 +51,9 @@ class FoxgloveClient:
             except TimeoutError:
                 return
             if isinstance(frame, bytes):
+                if frame[0] == OP_TIME:
+                    self.times.append(struct.unpack_from("<Q", frame, 1)[0])
+                    continue
                 assert frame[0] == OP_MESSAGE_DATA, f"unexpected binary opcode {frame[0]}"
                 sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
                 self.messages.setdefault(sub_id, []).append((log_time, frame[13:]))
@@ -156,3 +161,41 @@ def _check_session(client: FoxgloveClient, pub: Any) -> None:
     # the last client unsubscribes: the bridge drops its ROS subscription
     client.unsubscribe(1)
     wait_until(lambda: pub.get_subscription_count() == 1, 20.0, "the bridge to unsubscribe /joint_states", poll=client.pump)
+
+
+@pytest.mark.ros
+def test_sim_time_is_broadcast_and_stamps_the_messages(rclpy_context: Any, start_node: Callable) -> None:
+    from builtin_interfaces.msg import Time
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from websockets.sync.client import connect
+
+    from gpc_msgs_py.contract import CLOCK_TOPIC
+    from gpc_msgs_py.qos import CLOCK_QOS
+
+    port = _free_port()
+    node = Node("foxglove_time_test", context=rclpy_context)
+    clock = node.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
+    pub = node.create_publisher(JointState, JOINT_STATES_TOPIC, STATE_QOS)
+    bridge = start_node([str(resolve_executable("gpc_bringup", "foxglove_bridge")), "--port", str(port), "--discovery-period", "0.2",
+                         "--ros-args", "-p", "use_sim_time:=true"], name="bridge")
+    try:
+        wait_until(lambda: clock.get_subscription_count() >= 1 or not bridge.alive(), 30.0, "the bridge on /clock")
+        assert bridge.alive(), bridge.output
+        wait_until(lambda: "Foxglove WebSocket server on" in bridge.output, 30.0, "the bridge's server")
+        with connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=10) as ws:
+            client = FoxgloveClient(ws)
+            wait_until(lambda: JOINT_STATES_TOPIC in client.channels, 30.0, "/joint_states advertised", poll=client.pump)
+            assert "time" in client.server_info["capabilities"]
+            client.subscribe(1, JOINT_STATES_TOPIC)
+            wait_until(lambda: pub.get_subscription_count() == 1, 20.0, "the bridge to subscribe /joint_states", poll=client.pump)
+            clock.publish(Clock(clock=Time(sec=7, nanosec=250_000_000)))
+            wait_until(lambda: 7_250_000_000 in client.times, 20.0, "the time broadcast", poll=client.pump)
+            for k in range(5):
+                pub.publish(make_joint_state(list(JOINT_NAMES), 7_250_000_000 + k, [0.0] * 6, [0.0] * 6, [0.0] * 6))
+            wait_until(lambda: len(client.messages.get(1, [])) >= 5, 20.0, "5 joint states", poll=client.pump)
+            assert [t for t, _payload in client.messages[1]] == [7_250_000_000] * 5
+    finally:
+        node.destroy_node()
+    assert bridge.stop() == 0, bridge.output

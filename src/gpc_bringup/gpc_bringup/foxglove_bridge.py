@@ -29,6 +29,7 @@ from typing import Any, Callable, Sequence
 
 import foxglove
 from foxglove.websocket import Capability, ChannelView, Client
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 
@@ -104,14 +105,16 @@ class FoxgloveBridgeNode(Node):
             raise ConfigError(f"cannot serve on ws://{address}:{port}: {' '.join(str(exc).split())}") from None
         self.get_logger().info(f"Foxglove WebSocket server on ws://{address}:{self.server.port}")
         if self.sim_time:
-            from rosgraph_msgs.msg import Clock
+            from rosgraph_msgs.msg import Clock as ClockMsg
 
             from gpc_msgs_py.qos import CLOCK_QOS
 
-            self.create_subscription(Clock, CLOCK_TOPIC, self._on_clock, CLOCK_QOS)
+            self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock, CLOCK_QOS)
         self._discover()
-        self.create_timer(discovery_period_s, self._discover)
-        self.create_timer(APPLY_PERIOD_S, self._apply_subscriptions)
+        # Graph scans and (un)subscriptions run on wall time: under use_sim_time the ROS clock may stand still.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(discovery_period_s, self._discover, clock=steady)
+        self.create_timer(APPLY_PERIOD_S, self._apply_subscriptions, clock=steady)
 
     @property
     def port(self) -> int:
