@@ -24,6 +24,7 @@ from rostest_utils import wait_until
 LINKS = ["link1", "link2", "link3", "link4", "link5", "link6", "flange"]
 N_STATES = 600          # 0.6 s of 1 kHz states
 STATES_PER_TF = 10      # publish_frequency 100 Hz
+MAX_MISSED_AT_START = 5
 
 
 @pytest.fixture(scope="module")
@@ -177,9 +178,12 @@ def test_tf_in_a_bag_equals_forward_kinematics(rclpy_context: Any, start_node: C
             else:
                 descriptions.append(msg.data)
     assert descriptions == [urdf_text]
-    # every 10th state (stamps 0, 10, 20 ms ...), once each: the re-published last stamp and the incomplete state are not sent
+    # every 10th state (stamps 0, 10, 20 ms ...), once each: the re-published last stamp and the incomplete state are
+    # not sent. The first few may precede the match of the node's /tf writer with the recorder (discovery), no later one.
     stamps = [m.transforms[0].header.stamp.sec * 10**9 + m.transforms[0].header.stamp.nanosec for m in tf_msgs]
-    assert stamps == [10**6 * k for k in range(0, N_STATES, STATES_PER_TF)]
+    grid = [10**6 * k for k in range(0, N_STATES, STATES_PER_TF)]
+    assert stamps and stamps[0] <= grid[MAX_MISSED_AT_START], f"first /tf at {stamps[0]} ns"
+    assert stamps == grid[grid.index(stamps[0]):], f"/tf stamps {stamps} are not the {STATES_PER_TF}-state grid"
     ref = fk_reference(urdf_text)
     worst = 0.0
     for stamp, msg in zip(stamps, tf_msgs):

@@ -30,7 +30,7 @@ from std_msgs.msg import String
 
 from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC
 from gpc_msgs_py.node_runtime import ConfigError, Rejections, check_overrides, declare_parameters, run_node
-from gpc_msgs_py.qos import LATCHED_QOS, STATUS_QOS
+from gpc_msgs_py.qos import LATCHED_QOS, STATE_QOS, STATUS_QOS
 from puma_sim.kinematic_tree import KinematicTree, KinematicTreeError
 from puma_sim.state_publisher_parameters import PARAMETERS, ROBOT_DESCRIPTION_TOPIC, TF_TOPIC
 from puma_sim.urdf import UrdfError, read_urdf
@@ -42,9 +42,10 @@ except ImportError:  # pragma: no cover - scripts/setup builds tf2_msgs when no 
 
 TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
 """/tf as tf2's TransformBroadcaster offers it (reliable, volatile, depth 100)."""
-JOINT_STATES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
-"""Every state is taken (a callback each; taking the queue from a timer instead measured no cheaper: the
-middleware's receive thread wakes per message either way)."""
+JOINT_STATES_QOS = STATE_QOS
+"""The simulator's own profile (depth 2000): a burst of states while this process is descheduled is
+queued, not overwritten. Every state is taken, a callback each (taking the queue from a timer instead
+measured no cheaper: the middleware's receive thread wakes per message either way)."""
 _STAMP = struct.Struct("<iI")
 DIAGNOSTICS_PERIOD_S = 1.0
 
