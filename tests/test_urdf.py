@@ -131,5 +131,5 @@ def test_armature_length_checked(urdf_text: str) -> None:
 
 
 def test_unreadable_file(tmp_path: Path) -> None:
-    with pytest.raises(UrdfError, match="cannot be read"):
+    with pytest.raises(UrdfError, match="missing.urdf.* cannot be read: No such file or directory"):
         read_urdf(tmp_path / "missing.urdf")

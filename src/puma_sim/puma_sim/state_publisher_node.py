@@ -72,7 +72,7 @@ class StatePublisherNode(Node):
             self.urdf = read_urdf(source)
             self.tree = KinematicTree.from_urdf(self.urdf)
         except (UrdfError, KinematicTreeError) as exc:
-            raise ConfigError(f"robot_description: {exc}") from None
+            raise ConfigError(f"parameter robot_description: {exc}") from None
         self.period_ns = max(1, round(1e9 / float(self.get_parameter("publish_frequency").value)))
         self._last_bucket: int | None = None
         self.received = 0

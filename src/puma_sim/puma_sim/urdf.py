@@ -197,8 +197,10 @@ def read_urdf(source: str | Path | None = None) -> str:
         path = Path(source)
     try:
         return path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UrdfError(f"robot description file {str(path)!r} cannot be read: {exc}") from None
+    except OSError as exc:
+        raise UrdfError(f"robot description file {str(path)!r} cannot be read: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise UrdfError(f"robot description file {str(path)!r} is not UTF-8 text") from None
 
 
 def build_model_from_urdf(
