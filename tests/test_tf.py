@@ -203,3 +203,15 @@ def test_tf_in_a_bag_equals_forward_kinematics(rclpy_context: Any, start_node: C
         assert_allclose(composed["flange"][:3, 3], want["flange(DH)"][:3, 3], rtol=0, atol=1e-9)
         worst = max(worst, float(np.max(np.abs(composed["flange"] - want["flange(DH)"]))))
     print(f"{len(tf_msgs)} /tf messages; worst flange pose difference from the DH forward kinematics {worst:.2e}")
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("param, match", [
+    ("robot_description:=/nonexistent/arm.urdf", "parameter robot_description: robot description file '/nonexistent/arm.urdf' cannot be read"),
+    ("robot_description:=<robot name='x'><joint name='j' type='floating'/></robot>", "joint 'j' is of type 'floating'"),
+    ("publish_frequency:=0.0", "publish_frequency out of range"),
+])
+def test_bad_parameters_are_one_line_and_exit_2(start_node: Callable, param: str, match: str) -> None:
+    rsp = start_node([str(resolve_executable("puma_sim", "robot_state_publisher")), "--ros-args", "-p", param], name="rsp")
+    assert rsp.proc.wait(30) == 2, rsp.output
+    assert match in rsp.output and "Traceback" not in rsp.output, rsp.output
