@@ -589,6 +589,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grace", type=float, default=10.0, metavar="S",
                    help="seconds a node has to stop after SIGINT before SIGKILL (default 10)")
     p.add_argument("--no-report", action="store_true", help="skip the report (bags only)")
+    from gpc_bringup.sweep import add_sweep_arguments
+    add_sweep_arguments(p)
     return p
 
 
@@ -629,9 +631,8 @@ def run_offline_mode(args: argparse.Namespace, config: Sequence[Path], modes: Se
 
     args.out.mkdir(parents=True, exist_ok=True)
     if args.sweep is not None:
-        rows = offline.run_sweep(config, args.sweep, args.out / "sweep.csv")
-        print(f"sweep: {len(rows)} runs -> {args.out / 'sweep.csv'}")
-        return EXIT_OK
+        from gpc_bringup.sweep import sweep_main
+        return sweep_main(args, config)
     runs, timing = [], {}
     for mode in modes:
         t0 = time.monotonic()

@@ -16,15 +16,12 @@ and fast iteration. Lockstep ROS runs and offline runs of the same file agree to
 from __future__ import annotations
 
 import copy
-import csv
-import itertools
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
-import yaml
 
 from gpc_bringup.params_file import ParamFileError, load_param_file, node_parameters
 from gpc_bringup.rundata import RunData
@@ -226,69 +223,16 @@ def run_offline(
     return run
 
 
-SWEEP_METRICS = (
-    "final_error_max_abs_rad", "track_rms_motion_max_rad", "track_max_run_max_rad",
-    "vel_err_sq_mean_max_rad2_s2", "ee_final_error_mm", "ee_max_error_mm", "processing_time_ms",
-    "time_at_limit_max_s", "effort_max_abs_max_nm",
-)
+def run_sweep(config_path: str | Path | Sequence[str | Path], sweep_file: str | Path, out_csv: str | Path,
+              **options: Any) -> list[dict[str, Any]]:
+    """Run every point of a sweep grid and write one row per point to ``out_csv``; return the rows.
 
-
-def _grid_points(grid: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
-    keys = list(grid)
-    for key in keys:
-        if not isinstance(grid[key], (list, tuple)) or not grid[key]:
-            raise OfflineError(f"sweep grid {key!r} must be a non-empty list, got {grid[key]!r}")
-        if key != "mode" and ":" not in key:
-            raise OfflineError(f"sweep grid key {key!r} must be 'mode' or '<node>:<parameter>'")
-    return [dict(zip(keys, values)) for values in itertools.product(*(grid[k] for k in keys))]
-
-
-def run_sweep(config_path: str | Path | Sequence[str | Path], sweep_file: str | Path, out_csv: str | Path) -> list[dict[str, Any]]:
-    """Run every point of a sweep grid offline and write one row of metrics per point to ``out_csv``.
-
-    The sweep file is YAML::
-
-        duration: 10.0                       # optional, s
-        grid:                                # every combination is run
-          mode: [nr, rls]
-          puma_sim:payload_mass: [0.0, 5.0, 10.0]
-          /gpc/*:lambda: [[1.0e-8], [1.0e-6]]
-          /gpc/*:rls.forgetting: [0.95, 0.99]
-
-    Keys are ``mode`` or ``<node>:<parameter>`` (nodes as in :func:`load_experiment`).
+    A thin wrapper over :func:`gpc_bringup.sweep.run_sweep` (sweep file format, engines, columns,
+    resume): the outputs go beside ``out_csv``; ``options`` are that function's keywords
+    (``workers`` defaults to 1 here, the points in this process one after the other).
     """
-    from gpc_bringup.metrics import compute_metrics, robot_forward_kinematics
+    from gpc_bringup.sweep import run_sweep as sweep
 
-    try:
-        spec = yaml.safe_load(Path(sweep_file).read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise OfflineError(f"cannot read sweep file {sweep_file}: {exc}") from None
-    if not isinstance(spec, dict) or not isinstance(spec.get("grid"), dict):
-        raise OfflineError(f"sweep file {sweep_file} needs a 'grid' mapping")
-    duration = spec.get("duration")
-    points = _grid_points(spec["grid"])
-    fk = robot_forward_kinematics()
-    rows: list[dict[str, Any]] = []
-    for point in points:
-        mode = str(point.get("mode", "nr"))
-        overrides: dict[str, dict[str, Any]] = {}
-        for key, value in point.items():
-            if key == "mode":
-                continue
-            node, param = key.rsplit(":", 1)
-            overrides.setdefault(node, {})[param] = value
-        run = run_offline(config_path, mode, duration_s=None if duration is None else float(duration),
-                          overrides=overrides, label=mode)
-        overall = compute_metrics(run, fk)["overall"]
-        row: dict[str, Any] = {k: (yaml.safe_dump(v, default_flow_style=True).strip() if isinstance(v, list) else v)
-                               for k, v in point.items()}
-        row.update({m: overall.get(m, float("nan")) for m in SWEEP_METRICS})
-        row["wall_time_s"] = run.wall_time_s  # type: ignore[attr-defined]
-        rows.append(row)
     out = Path(out_csv)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with out.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    return rows
+    options.setdefault("workers", 1)
+    return sweep(config_path, sweep_file, out.parent, csv_name=out.name, **options).rows
