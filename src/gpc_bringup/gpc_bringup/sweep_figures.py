@@ -24,11 +24,11 @@ from gpc_bringup.sweep import COLUMN_DEFINITIONS, SweepError, read_rows
 from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_OK
 
 MAP_METRICS: tuple[tuple[str, str, bool], ...] = (
-    ("final_error_rad_max", "final error, worst joint (rad)", True),
-    ("track_max_rad", "max tracking error in motion, worst joint (rad)", True),
-    ("time_at_limit_s", "time at a torque limit, worst joint (s)", False),
+    ("final_error_rad_max", "final error (rad)", True),
+    ("track_max_rad", "max tracking error\nin motion (rad)", True),
+    ("time_at_limit_s", "time at a torque\nlimit (s)", False),
 )
-"""(column, title, log colour scale)."""
+"""(column, colour-bar label, log colour scale); each is the worst joint's (see ``COLUMN_DEFINITIONS``)."""
 ANNOTATE_MAX_CELLS = 100
 
 
@@ -107,30 +107,30 @@ def plot_map(rows: Sequence[Mapping[str, str]], manifest: Mapping[str, Any], x: 
     xv = axes_values[x]
     yv = axes_values[y] if y is not None else [""]
     others = [k for k, v in axes_values.items() if k not in (x, y) and len(v) > 1]
-    fig, axs = plt.subplots(len(MAP_METRICS), len(modes), squeeze=False,
-                            figsize=(1.2 + 0.55 * max(len(xv), 5) * len(modes) + 1.5, 1.0 + 2.6 * len(MAP_METRICS)))
+    fig, axs = plt.subplots(len(MAP_METRICS), len(modes), squeeze=False, layout="constrained",
+                            figsize=(2.0 + 0.5 * max(len(xv), 6) * len(modes), 0.8 + 2.4 * len(MAP_METRICS)))
     for r, (metric, title, log) in enumerate(MAP_METRICS):
         grids = [map_grid(rows, x, xv, y, yv, m, metric) for m in modes]
         finite = np.concatenate([g[0][np.isfinite(g[0])] for g in grids])
         positive = finite[finite > 0]
-        if log and positive.size and positive.max() > positive.min():
+        use_log = bool(log and positive.size and positive.max() > 10.0 * positive.min())
+        if use_log:
             norm: Any = LogNorm(vmin=positive.min(), vmax=positive.max())
         else:
+            lo = float(finite.min()) if finite.size else 0.0
             hi = float(finite.max()) if finite.size else 1.0
-            norm = Normalize(vmin=0.0 if not finite.size or finite.min() >= 0 else float(finite.min()),
-                             vmax=hi if hi > 0 else 1.0)
-        cmap = plt.get_cmap("viridis").copy()
-        cmap.set_bad("lightgrey")
+            lo = min(lo, 0.0) if not log else lo
+            norm = Normalize(vmin=lo, vmax=hi if hi > lo else lo + (abs(lo) or 1.0))
+        cmap = plt.get_cmap("viridis").with_extremes(bad="lightgrey")
         image = None
         for c, (mode, (value, failed, invalid)) in enumerate(zip(modes, grids)):
             ax = axs[r][c]
-            shown = np.ma.masked_invalid(value)
-            if log:
-                shown = np.ma.masked_where(~(value > 0), value)
+            shown = np.ma.masked_where(~(value > 0) if use_log else ~np.isfinite(value), value)
             image = ax.imshow(shown, origin="lower", aspect="auto", cmap=cmap, norm=norm, interpolation="nearest")
             ax.set_xticks(range(len(xv)), [_label(v) for v in xv], rotation=45 if len(xv) > 6 else 0, fontsize=8)
             ax.set_yticks(range(len(yv)), [_label(v) for v in yv], fontsize=8)
-            ax.set_title(f"{mode}: {title}", fontsize=9)
+            if r == 0:
+                ax.set_title(mode, fontsize=10)
             if r == len(MAP_METRICS) - 1:
                 ax.set_xlabel(x, fontsize=9)
             if c == 0 and y is not None:
@@ -144,10 +144,13 @@ def plot_map(rows: Sequence[Mapping[str, str]], manifest: Mapping[str, Any], x: 
                             text = "failed" if not text else text + "\nfailed"
                         elif invalid[i, j]:
                             text += "\ninvalid"
+                        bright = math.isfinite(v) and (v > 0 or not use_log) and float(norm(v)) > 0.6
                         if text:
-                            ax.text(j, i, text, ha="center", va="center", fontsize=6, color="white" if math.isfinite(v) else "black")
+                            ax.text(j, i, text, ha="center", va="center", fontsize=6,
+                                    color="black" if bright or not math.isfinite(v) else "white")
         if image is not None:
-            fig.colorbar(image, ax=list(axs[r]), shrink=0.9)
+            bar = fig.colorbar(image, ax=list(axs[r]), shrink=0.9)
+            bar.set_label(title, fontsize=8)
     worst = f" (worst over {', '.join(others)})" if others else ""
     fig.suptitle(f"{Path(manifest['sweep_file']).name}: {y + ' x ' if y else ''}{x}{worst}", fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
