@@ -29,7 +29,7 @@ from gpc_bringup.sweep import (
     run_sweep,
     worker_label,
 )
-from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_OK, EXIT_RUN_FAILED
+from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN_FAILED
 from rostest_utils import wait_until
 
 REPO = Path(__file__).resolve().parents[1]
@@ -236,21 +236,38 @@ def test_killed_local_worker_is_replaced_and_the_sweep_completes(reference_12: t
     assert_same_rows(rows, reference)
 
 
-def test_resume_after_the_sweep_was_killed_is_exact(reference_12: tuple[Path, list[dict[str, str]]],
-                                                    tmp_path: Path) -> None:
+def test_resume_after_ctrl_c_and_after_a_killed_sweep_is_exact(reference_12: tuple[Path, list[dict[str, str]]],
+                                                                tmp_path: Path) -> None:
     path, reference = reference_12
     out = tmp_path / "out"
+    csv_path = out / "sweep.csv"
+    # 1. Ctrl-C: exit 130, the finished rows stay
     proc = _start_sweep(path, out, "--workers", "2", "--no-report")
     try:
-        wait_until(lambda: len(_rows_now(out / "sweep.csv")) >= 3, 90.0, what="three rows")
+        wait_until(lambda: len(_rows_now(csv_path)) >= 2, 90.0, what="two rows")
+        os.killpg(proc.pid, signal.SIGINT)
+        _stdout, stderr = proc.communicate(timeout=60)
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)  # the sweep, its pool and its fork server: a power cut
-        proc.communicate()
-    before = _rows_now(out / "sweep.csv")
-    assert 3 <= len(before) < len(reference)
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == EXIT_INTERRUPTED, stderr
+    assert "rerun with --resume to run the rest" in stderr and "Traceback" not in stderr, stderr
+    first = _rows_now(csv_path)
+    # 2. --resume, then SIGKILL of the sweep, its pool and its fork server (a power cut)
+    proc = _start_sweep(path, out, "--workers", "2", "--no-report", "--resume")
+    try:
+        wait_until(lambda: len(_rows_now(csv_path)) >= len(first) + 1, 90.0, what="one more row")
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        _stdout, stderr = proc.communicate()
+    assert f"resuming {csv_path}: {len(first)} of {len(reference)} points done" in stderr
+    before = _rows_now(csv_path)
+    assert len(first) < len(before) < len(reference)
+    # 3. --resume once more, to the end
     result = run_sweep([PAPER], path, out, workers=1, resume=True, progress=False)
     assert (result.resumed, result.ran) == (len(before), len(reference) - len(before))
-    rows = read_rows(out / "sweep.csv")
+    rows = read_rows(csv_path)
     assert_same_rows(rows, reference)
     by_id = {r["point_id"]: r for r in rows}
     assert all(by_id[r["point_id"]] == r for r in before), "a finished point was run again"

@@ -46,12 +46,14 @@ import io
 import itertools
 import json
 import math
+import multiprocessing
 import os
 import shutil
 import signal
 import socket
 import sys
 import tempfile
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -484,9 +486,11 @@ class SerialEngine:
         pass
 
 
-def _ignore_sigint() -> None:
-    # The sweep process handles Ctrl-C for the whole pool.
+def _worker_signals() -> None:
+    # The sweep process handles Ctrl-C for the whole pool and stops its workers with SIGTERM; a
+    # forked worker must not inherit the sweep's own SIGTERM handler.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 class LocalPoolEngine:
@@ -498,19 +502,26 @@ class LocalPoolEngine:
     """
 
     def __init__(self, workers: int) -> None:
-        import multiprocessing
-
         self.workers = workers
         self.label = f"local process pool, {workers} workers"
-        self._ctx = multiprocessing.get_context("forkserver")
-        self._ctx.set_forkserver_preload(["gpc_bringup.sweep", "gpc_bringup.metrics", "puma_sim.dynamics",
-                                          "gpc_controller.controller"])
+        # fork starts a worker in milliseconds with the engine already imported, but is only safe
+        # without other threads (the pool forks all its workers before starting its own thread);
+        # a pool that replaces a broken one, with the old pool's queue threads about, uses forkserver.
+        self._fork = threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods()
+        import gpc_bringup.metrics  # noqa: F401  (imported once, before the workers fork)
+        import puma_sim.robot  # noqa: F401
+        self._forkserver = multiprocessing.get_context("forkserver")
+        self._forkserver.set_forkserver_preload(["gpc_bringup.sweep", "gpc_bringup.metrics", "puma_sim.dynamics",
+                                                 "gpc_controller.controller"])
+        self._pools = 0
         self._pool: Any = None
 
     def _new_pool(self) -> Any:
         from concurrent.futures import ProcessPoolExecutor
 
-        return ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx, initializer=_ignore_sigint)
+        ctx = multiprocessing.get_context("fork") if self._fork and self._pools == 0 else self._forkserver
+        self._pools += 1
+        return ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_worker_signals)
 
     def run(self, tasks: Sequence[PointTask], on_row: OnRow, notify: Notify) -> None:
         from concurrent.futures import FIRST_COMPLETED, wait
