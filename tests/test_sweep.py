@@ -34,11 +34,18 @@ from rostest_utils import wait_until
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "src" / "gpc_bringup" / "config" / "paper.yaml"
+NOISY = REPO / "src" / "gpc_bringup" / "config" / "noisy.yaml"
 
 GRID_4 = """\
 grid:
   mode: [nr, rls]
   puma_sim:payload_mass: [0.0, 10.0]
+  puma_sim:duration: [0.3]
+"""
+GRID_4_NOISY = """\
+grid:
+  mode: [nr, rls]
+  puma_sim:measurement.seed: [1, 2]
   puma_sim:duration: [0.3]
 """
 GRID_12 = """\
@@ -184,20 +191,23 @@ def dask_cluster() -> Iterator[tuple[str, set[str]]]:
 
 def test_dask_cluster_gives_the_rows_of_one_local_worker(sweep_file: Callable[[str], Path], tmp_path: Path,
                                                          dask_cluster: tuple[str, set[str]]) -> None:
-    path = sweep_file(GRID_4)
-    serial = run_sweep([PAPER], path, tmp_path / "serial", workers=1, figures=False, progress=False)
+    """Noisy sensors: the seeds are an axis of the grid, so even the noise is the same on every engine."""
+    path = sweep_file(GRID_4_NOISY)
+    serial = run_sweep([PAPER, NOISY], path, tmp_path / "serial", workers=1, figures=False, progress=False)
     address, workers = dask_cluster
-    result = run_sweep([PAPER], path, tmp_path / "dask", scheduler=address, workers=None, progress=False)
+    result = run_sweep([PAPER, NOISY], path, tmp_path / "dask", scheduler=address, workers=None, progress=False)
     rows, reference = read_rows(result.csv_path), read_rows(serial.csv_path)
     assert len(rows) == 4 and result.failed == 0
     assert_same_rows(rows, reference)
     assert {r["worker"] for r in rows} == workers and len(workers) == 2
     assert {r["worker"] for r in reference} == {worker_label()}
+    seed1, seed2 = (float(r["final_error_true_rad_max"]) for r in rows[:2])
+    assert np.isfinite(seed1) and seed1 != seed2, "two seeds, two noise realisations"
     # the robustness map and the summary, from the CSV
-    assert [f.name for f in result.figures] == ["map_puma_sim_payload_mass.png"]
+    assert [f.name for f in result.figures] == ["map_puma_sim_measurement_seed.png"]
     assert result.figures[0].stat().st_size > 10_000
     md = (tmp_path / "dask" / "sweep.md").read_text()
-    assert "![map_puma_sim_payload_mass](figures/map_puma_sim_payload_mass.png)" in md
+    assert "![map_puma_sim_measurement_seed](figures/map_puma_sim_measurement_seed.png)" in md
     assert "Failed points: 0; invalid runs: 0." in md
 
 

@@ -895,12 +895,12 @@ def run_sweep(config: Sequence[str | Path] | str | Path, sweep_file: str | Path,
     t_start = time.monotonic()
     with _out_lock(out):
         kept = resumable_rows(out, spec) if resume else {}
+        todo = [t for t in spec.tasks if t.index not in kept]
+        engine = make_engine(workers, scheduler)  # an unreachable scheduler moves nothing aside
         if not resume:
             moved = move_aside(out)
             if moved is not None and progress:
                 print(f"earlier sweep outputs in {out} moved to {moved}", file=sys.stderr)
-        todo = [t for t in spec.tasks if t.index not in kept]
-        engine = make_engine(workers, scheduler)
         report = Progress(total=len(spec.tasks), resumed=len(kept), workers=engine.label,
                           stream=sys.stderr if progress else io.StringIO())
         if resume and progress:
