@@ -553,18 +553,18 @@ class LocalPoolEngine:
                         broken.append(task)
             self._pool.shutdown(wait=True)
             self._pool = None
+            if not broken:
+                continue
             lost = [t for t in broken if t not in pending]
-            if lost:
-                for task in lost:
-                    attempts[task.index] = attempts.get(task.index, 0) + 1
-                retry = [t for t in lost if attempts[t.index] < MAX_ATTEMPTS]
-                for task in lost:
-                    if attempts[task.index] >= MAX_ATTEMPTS:
-                        on_row(task, failed_row(f"WorkerDied: a worker process died while running this point "
-                                                f"{MAX_ATTEMPTS} times"))
-                pending.extendleft(reversed(sorted(retry, key=lambda t: t.index)))
-                notify(f"a worker process died; {len(retry)} point(s) in flight run again on a new pool "
-                       f"(points {', '.join(str(t.index) for t in retry) or '-'})")
+            for task in lost:
+                attempts[task.index] = attempts.get(task.index, 0) + 1
+                if attempts[task.index] >= MAX_ATTEMPTS:
+                    on_row(task, failed_row(f"WorkerDied: a worker process died while running this point "
+                                            f"{MAX_ATTEMPTS} times"))
+            retry = sorted((t for t in lost if attempts[t.index] < MAX_ATTEMPTS), key=lambda t: t.index)
+            pending.extendleft(reversed(retry))
+            notify(f"a worker process died; a new pool takes over, {len(retry)} point(s) that were in flight "
+                   f"run again" + (f" (points {', '.join(str(t.index) for t in retry)})" if retry else ""))
 
     def close(self) -> None:
         pool, self._pool = self._pool, None
