@@ -108,7 +108,8 @@ def plot_map(rows: Sequence[Mapping[str, str]], manifest: Mapping[str, Any], x: 
     yv = axes_values[y] if y is not None else [""]
     others = [k for k, v in axes_values.items() if k not in (x, y) and len(v) > 1]
     fig, axs = plt.subplots(len(MAP_METRICS), len(modes), squeeze=False, layout="constrained",
-                            figsize=(2.0 + 0.5 * max(len(xv), 6) * len(modes), 0.8 + 2.4 * len(MAP_METRICS)))
+                            figsize=(2.0 + 0.5 * max(len(xv), 6) * len(modes),
+                                     0.8 + max(2.4, 0.8 + 0.32 * len(yv)) * len(MAP_METRICS)))
     for r, (metric, title, log) in enumerate(MAP_METRICS):
         grids = [map_grid(rows, x, xv, y, yv, m, metric) for m in modes]
         finite = np.concatenate([g[0][np.isfinite(g[0])] for g in grids])
