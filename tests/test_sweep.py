@@ -6,13 +6,11 @@ only ``wall_s`` and ``worker`` may differ. Points are short (0.3-0.5 s simulated
 """
 from __future__ import annotations
 
-import csv
 import os
 import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Callable, Iterator
 
