@@ -112,7 +112,8 @@ COLUMN_DEFINITIONS: dict[str, str] = {
     "iterations_max": "max Newton-Raphson iterations of any step (0 in RLS mode)",
     "fallback_count": "steps whose solver fell back, all joints",
     "final_error_true_rad_max": "as final_error_rad_max on the true state (only with a sensor model)",
-    "valid": "1 if every state and torque is finite, within the joint's position range and below qd_max",
+    "valid": "1 if the safety layer did not stop the arm and every state and torque is finite, within the "
+             "joint's position range and below qd_max",
     "invalid_reasons": "why valid is 0",
     "wall_s": "wall time of the point on its worker, s (not deterministic)",
     "worker": "host:pid of the process that ran the point (not deterministic)",
@@ -403,8 +404,12 @@ def worker_label() -> str:
 
 
 def run_validity(run: Any, robot: Any) -> list[str]:
-    """Why the run is not valid: non-finite values, a joint outside its position range or above qd_max."""
+    """Why the run is not valid: the simulator's safety stop (when the engine has one), non-finite
+    values, a joint outside its position range or above qd_max."""
     reasons = []
+    trip = getattr(run, "safety_trip", None)
+    if trip is not None:
+        reasons.append(f"safety stop: {getattr(trip, 'reason', trip)}")
     for name, arr in (("q", run.q_rad), ("qd", run.qd_rad_s), ("tau", run.tau_nm)):
         if not np.all(np.isfinite(arr)):
             reasons.append(f"non-finite {name}")
