@@ -18,6 +18,8 @@
   <exec_depend>mcap</exec_depend>
   <exec_depend>foxglove-sdk</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 
