@@ -9,6 +9,7 @@ import yaml
 
 from gpc_msgs_py.bag import BagError, BagFormatError, BagReader, BagWriter, reindex
 from gpc_msgs_py.bag.reindex import main as reindex_main
+from gpc_msgs_py.bag.writer import RECOVERED_KEY
 from test_bag_roundtrip import TOPICS, exact_cdr, sample_messages, write_bag
 
 
@@ -161,8 +162,17 @@ def test_reindex_rebuilds_metadata_of_a_finished_split_bag(good_bag: tuple[Path,
     before = {p.name: p.read_bytes() for p in bag.glob("*.mcap")}
     (bag / "metadata.yaml").unlink()
     reindex(bag)
-    assert yaml.safe_load((bag / "metadata.yaml").read_text()) == original
+    rebuilt = yaml.safe_load((bag / "metadata.yaml").read_text())
+    note = rebuilt["rosbag2_bagfile_information"].pop("custom_data")
+    assert note == {RECOVERED_KEY: "bag_reindex rebuilt metadata.yaml (the writer did not close the bag)"}
+    original["rosbag2_bagfile_information"].pop("custom_data")
+    assert rebuilt == original
     assert {p.name: p.read_bytes() for p in bag.glob("*.mcap")} == before
+    with BagReader(bag) as reader:
+        assert reader.recovered == note[RECOVERED_KEY]
+    reindex(bag)  # a second reindex keeps the mark
+    with BagReader(bag) as reader:
+        assert reader.recovered == note[RECOVERED_KEY]
 
 
 def test_reindex_refuses_what_is_not_a_bag(tmp_path: Path) -> None:

@@ -183,3 +183,50 @@ def test_existing_output_is_refused(start_node: Callable, tmp_path: Path) -> Non
     rec.proc.wait(30)
     assert rec.proc.returncode == 2
     assert "already exists" in rec.output
+
+
+def test_full_disk_stops_writing_keeps_draining_and_exits_1(harness: Harness, start_node: Callable, tmp_path: Path) -> None:
+    from gpc_msgs_py.contract import EXIT_RUN_FAILED
+    from small_fs import resize, small_filesystem
+
+    names = [f"j{i}" for i in range(100)]  # about 3 kB a message: 200 of them overfill the disk
+
+    def burst(k0: int, n: int) -> None:
+        for k in range(k0, k0 + n):
+            harness.js.publish(make_joint_state(names, 10**6 * k, [0.1 * k] * 100, [0.0] * 100, [1.0] * 100))
+        assert harness.js.wait_for_all_acked(), "recorder did not acknowledge /joint_states"
+
+    with small_filesystem(tmp_path / "fs", 192 * 1024) as fs:
+        out = fs / "bag"
+        rec = start_recorder(start_node, out)
+        wait_subscribed(harness, rec)
+        burst(0, 20)  # flushed to disk (about 60 kB), so there is something to recover
+        wait_until(lambda: any(int(d["messages_written"]) >= 20 for d in harness.diagnostics), 20.0,
+                   "the recorder to write the first messages", poll=harness.spin)
+        seen = len(harness.diagnostics)
+        wait_until(lambda: len(harness.diagnostics) >= seen + 2, 10.0, "a flush period", poll=harness.spin)
+        burst(20, 200)
+        wait_until(lambda: any(d.get("write_error") for d in harness.diagnostics), 20.0,
+                   "the recorder to report its write error", poll=harness.spin)
+        status = next(d for d in harness.diagnostics if d.get("write_error"))
+        assert status["write_error"] == f"no space left on device writing {out / 'bag_0.mcap'}"
+        written = int(status["messages_written"])
+        burst(220, 200)  # still taken (acknowledged) and dropped, no crash
+        wait_until(lambda: any(int(d["messages_dropped"]) >= 200 for d in harness.diagnostics), 20.0,
+                   "the recorder to report the dropped messages", poll=harness.spin)
+        assert rec.alive(), rec.output
+        rec.proc.send_signal(signal.SIGINT)
+        rec.proc.wait(30)
+        text = rec.output
+        assert rec.proc.returncode == EXIT_RUN_FAILED, text
+        assert "Traceback" not in text, text
+        errors = [ln for ln in text.splitlines() if "disk full" in ln]
+        assert len(errors) == 1 and "[ERROR]" in errors[0], text
+        assert f"bag_reindex {out}" in errors[0]
+        assert not (out / "metadata.yaml").exists()
+        resize(fs, 4 << 20)
+        reindex(out)
+        with BagReader(out) as reader:
+            n = reader.topics[JOINT_STATES_TOPIC].count
+            assert reader.recovered
+        assert 20 <= n <= written

@@ -42,7 +42,6 @@ import json
 import math
 import os
 import re
-import shutil
 import signal
 import sys
 import time
@@ -66,7 +65,10 @@ from gpc_bringup.composed import (
     node_cli_args,
     wait_for,
 )
+from gpc_bringup.errors import ExperimentConfigError
+from gpc_bringup.outdir import OutputLock, prepare_out
 from gpc_bringup.supervisor import ManagedProcess, describe_exit, reserve_domain, stop_all
+from gpc_bringup.user_paths import check_output_dir, read_input_file
 from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC
 
 EXIT_OK = 0
@@ -83,10 +85,6 @@ NODE_EXECUTABLES: dict[str, tuple[str, str]] = {
 }
 
 
-class ExperimentConfigError(ValueError):
-    """The configuration file or the command line cannot describe a run."""
-
-
 class RunFailed(RuntimeError):
     """A run stopped before the simulator finished; the message names the node and why."""
 
@@ -100,10 +98,9 @@ class Interrupted(RuntimeError):
 
 
 def _load_layer(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise ExperimentConfigError(f"config file {path} does not exist")
+    text = read_input_file(path, "config file")
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ExperimentConfigError(f"config file {path} is not valid YAML: {exc}") from None
     if not isinstance(doc, dict):
@@ -198,23 +195,6 @@ def sim_duration(doc: dict[str, Any]) -> float | None:
     """The simulator's ``duration`` in the parameter file, s."""
     value = _lookup(doc, SIM_NODE, "duration")
     return float(value) if isinstance(value, (int, float)) else None
-
-
-def prepare_out(out: Path, modes: Sequence[str]) -> Path | None:
-    """Move an earlier run's outputs in ``out`` aside; return where they went (``None``: nothing to move)."""
-    stale = [out / m for m in modes if (out / m).exists()]
-    stale += [out / n for n in ("report.md", "report.json", "figures", "sweep.csv") if (out / n).exists()]
-    if not stale:
-        return None
-    dest = out / f"previous-{time.strftime('%Y%m%d-%H%M%S')}"
-    k = 1
-    while dest.exists():
-        k += 1
-        dest = out / f"previous-{time.strftime('%Y%m%d-%H%M%S')}-{k}"
-    dest.mkdir(parents=True)
-    for p in stale:
-        shutil.move(str(p), str(dest / p.name))
-    return dest
 
 
 # --------------------------------------------------------------------------------------------
@@ -599,8 +579,8 @@ def _validate(args: argparse.Namespace) -> None:
         raise ExperimentConfigError(f"--domain-id={args.domain_id} must be in 0..232")
     if args.sweep is not None and not args.offline:
         raise ExperimentConfigError("--sweep needs --offline")
-    if args.sweep is not None and not args.sweep.is_file():
-        raise ExperimentConfigError(f"sweep file {args.sweep} does not exist")
+    if args.sweep is not None:
+        read_input_file(args.sweep, "sweep file")
     if args.offline and (args.composed or args.realtime or args.domain_id is not None):
         raise ExperimentConfigError("--offline runs no ROS nodes: --composed, --realtime and --domain-id do not apply")
     for name in ("start_timeout", "stall_timeout", "grace"):
@@ -650,10 +630,6 @@ def run_live(args: argparse.Namespace, config_path: Sequence[Path], doc: dict[st
     """The live stack, per mode, then the report."""
     from gpc_bringup.rundata import run_data_from_bag
 
-    moved = prepare_out(args.out, modes)
-    if moved is not None:
-        print(f"earlier outputs in {args.out} moved to {moved}", file=sys.stderr)
-    args.out.mkdir(parents=True, exist_ok=True)
     with contextlib.ExitStack() as stack:
         if args.domain_id is None:
             domain = stack.enter_context(reserve_domain())

@@ -21,7 +21,13 @@ Thin node over :class:`gpc_msgs_py.bag.BagWriter`:
   ``missing_expected``) and a log line ``recording N topics`` whenever the set changes;
 - chunks go to disk as they fill and at least every :data:`FLUSH_PERIOD_S`; SIGINT/SIGTERM close
   the bag (``run_node`` calls :meth:`McapRecorderNode.close`); after SIGKILL, ``bag_reindex`` recovers
-  everything flushed.
+  everything flushed;
+- a write the operating system refuses (a full disk, ENOSPC) stops the writing, not the node: it logs
+  one error ("disk full: …", with the ``bag_reindex`` command that recovers what reached the disk),
+  reports ``write_error`` at level ERROR in ``/diagnostics``, keeps taking (and dropping) messages so
+  that no publisher backs up, and exits with ``EXIT_RUN_FAILED`` when stopped.
+
+Parameters: :data:`gpc_bringup.recorder_parameters.PARAMETERS`.
 """
 from __future__ import annotations
 
@@ -38,16 +44,16 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from gpc_msgs_py.bag import BagError, BagWriter
+from gpc_bringup.recorder_parameters import COMPRESSIONS, PARAMETERS
+from gpc_msgs_py.bag import BagError, BagWriteError, BagWriter
 from gpc_msgs_py.bag.qos import qos_to_dict
-from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC
-from gpc_msgs_py.node_runtime import ConfigError, descriptor, run_node
+from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC, EXIT_RUN_FAILED
+from gpc_msgs_py.node_runtime import ConfigError, check_overrides, declare_parameters, run_node
 from gpc_msgs_py.qos import STATUS_QOS
 
 SUBSCRIPTION_DEPTH = 5000
 FLUSH_PERIOD_S = 1.0
 DIAGNOSTICS_PERIOD_S = 1.0
-_COMPRESSIONS = ("", "none", "zstd", "lz4")
 
 
 def adapted_qos(publisher_profiles: list[Any]) -> QoSProfile:
@@ -75,18 +81,8 @@ class McapRecorderNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("mcap_recorder", **kwargs)
-        p = self.declare_parameter
-        p("output", "", descriptor("bag directory to create (must not exist)", read_only=True))
-        p("topics", Parameter.Type.STRING_ARRAY, descriptor("topics to record; empty = every non-hidden topic", read_only=True))
-        p("compression", "", descriptor("MCAP chunk compression: '' (none), 'zstd' or 'lz4'", read_only=True))
-        p("split_size", 0, descriptor("start a new file after this many bytes; 0 = never", read_only=True, int_range=(0, 1 << 62)))
-        p("split_duration", 0.0, descriptor("start a new file after this many seconds of log time; 0 = never", read_only=True, float_range=(0.0, 1e9)))
-        p("discovery_period", 0.2, descriptor("how often to look for new topics [s]", float_range=(0.01, 60.0)))
-        p("expected_topics", Parameter.Type.STRING_ARRAY, descriptor("topics reported as missing in /diagnostics until subscribed"))
-        p("source_timestamps", False, descriptor(
-            "true: publish_time = the publisher's source timestamp, spun on the SingleThreadedExecutor "
-            "(about 4x the CPU per message: it falls behind and loses messages on a loaded 2-core machine); "
-            "false: publish_time = log_time on the EventsExecutor", read_only=True))
+        declare_parameters(self, PARAMETERS)
+        check_overrides(self)
 
         output = str(self.get_parameter("output").value or "")
         if not output:
@@ -95,9 +91,10 @@ class McapRecorderNode(Node):
         bad = [t for t in self._wanted if not t.startswith("/")]
         if bad:
             raise ConfigError(f"topics={self._wanted}: names {bad} must be absolute ('/...')")
+        self._string_list("expected_topics")
         compression = str(self.get_parameter("compression").value).lower()
-        if compression not in _COMPRESSIONS:
-            raise ConfigError(f"compression={compression!r} must be one of {list(_COMPRESSIONS)}")
+        if compression not in COMPRESSIONS:
+            raise ConfigError(f"compression={compression!r} must be one of {list(COMPRESSIONS)}")
         split_size = int(self.get_parameter("split_size").value)
         split_duration = float(self.get_parameter("split_duration").value)
         try:
@@ -115,6 +112,10 @@ class McapRecorderNode(Node):
         self._skipped: set[str] = set()
         self._written_at_flush = 0
         self._closed = False
+        self.write_error: BagWriteError | None = None
+        """The write error that stopped the recording (``None`` while it records)."""
+        self.dropped = 0
+        """Messages taken after :attr:`write_error` and not written."""
 
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS)
         self.add_on_set_parameters_callback(self._validate_params)
@@ -132,18 +133,26 @@ class McapRecorderNode(Node):
 
     # -- parameters -------------------------------------------------------------------------------
     def _string_list(self, name: str) -> list[str]:
-        """A string-array parameter, ``[]`` when unset (an empty YAML list has no type in ROS 2)."""
+        """A string-array parameter, ``[]`` when unset or empty; :class:`ConfigError` if not strings."""
         try:
-            return [str(v) for v in (self.get_parameter(name).value or [])]
+            value = self.get_parameter(name).value
         except ParameterUninitializedException:
             return []
+        if value is None or (isinstance(value, (list, tuple)) and not value):
+            return []
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            raise ConfigError(f"{name}={value!r} must be a list of topic names")
+        return list(value)
 
     def _validate_params(self, params: list[Parameter]) -> SetParametersResult:
         for prm in params:
             if prm.name == "discovery_period" and not float(prm.value) > 0.0:
                 return SetParametersResult(successful=False, reason=f"discovery_period={prm.value} must be > 0")
-            if prm.name == "expected_topics" and any(not str(t).startswith("/") for t in (prm.value or [])):
-                return SetParametersResult(successful=False, reason=f"expected_topics={prm.value}: names must start with '/'")
+            if prm.name == "expected_topics":
+                value = prm.value or []
+                if not isinstance(value, (list, tuple)) or not all(isinstance(t, str) and t.startswith("/") for t in value):
+                    return SetParametersResult(successful=False,
+                                               reason=f"expected_topics={prm.value!r}: a list of names starting with '/'")
         return SetParametersResult(successful=True)
 
     def _apply_params(self, params: list[Parameter]) -> None:
@@ -155,13 +164,17 @@ class McapRecorderNode(Node):
     # -- recording --------------------------------------------------------------------------------
     def _callback(self, topic: str) -> Callable[..., None]:
         write = self._writer.write
+        failed = self._on_write_error
         if self._source_timestamps:
             clock = self.get_clock()
             sim = self._use_sim_time
 
             def on_message_info(data: bytes, info: Any) -> None:
                 t_ns = clock.now().nanoseconds if sim else time.time_ns()
-                write(topic, data, t_ns, int(info["source_timestamp"]))
+                try:
+                    write(topic, data, t_ns, int(info["source_timestamp"]))
+                except BagWriteError as exc:
+                    failed(exc)
             return on_message_info
         # One-argument callback: rclpy 7.1.6's EventsExecutor fails ("null argument to internal
         # routine") on two-argument (message-info) callbacks.
@@ -170,15 +183,33 @@ class McapRecorderNode(Node):
 
             def on_message(data: bytes) -> None:
                 t_ns = clock.now().nanoseconds
-                write(topic, data, t_ns, t_ns)
+                try:
+                    write(topic, data, t_ns, t_ns)
+                except BagWriteError as exc:
+                    failed(exc)
         else:
             def on_message(data: bytes) -> None:
                 t_ns = time.time_ns()
-                write(topic, data, t_ns, t_ns)
+                try:
+                    write(topic, data, t_ns, t_ns)
+                except BagWriteError as exc:
+                    failed(exc)
         return on_message
 
+    def _on_write_error(self, exc: BagWriteError) -> None:
+        """The first write error stops the recording (logged once); later messages are counted as dropped."""
+        if self.write_error is not None:
+            self.dropped += 1
+            return
+        self.write_error = exc
+        what = "disk full" if exc.disk_full else "write failed"
+        self.get_logger().error(
+            f"{what}: {exc}; stopped writing after {self._writer.message_count} messages (later ones are dropped); "
+            f"recover what reached the disk with: bag_reindex {self._output}")
+        self._publish_diagnostics()
+
     def _discover(self) -> None:
-        if self._closed:
+        if self._closed or self.write_error is not None:
             return
         changed = False
         for name, types in self.get_topic_names_and_types():
@@ -214,8 +245,11 @@ class McapRecorderNode(Node):
         if self._closed:
             return
         written = self._writer.message_count
-        if written != self._written_at_flush:
-            self._writer.flush()
+        if written != self._written_at_flush and self.write_error is None:
+            try:
+                self._writer.flush()
+            except BagWriteError as exc:
+                self._on_write_error(exc)
             self._written_at_flush = written
 
     def _publish_diagnostics(self) -> None:
@@ -223,24 +257,24 @@ class McapRecorderNode(Node):
             return
         expected = self._string_list("expected_topics")
         missing = [t for t in expected if t not in self._subs]
+        message = f"recording {len(self._subs)} topics" + (f", waiting for {missing}" if missing else "")
+        level = DiagnosticStatus.WARN if missing else DiagnosticStatus.OK
+        if self.write_error is not None:
+            level, message = DiagnosticStatus.ERROR, f"stopped writing: {self.write_error}"
         status = DiagnosticStatus(
-            level=DiagnosticStatus.WARN if missing else DiagnosticStatus.OK,
-            name=self.get_fully_qualified_name(), hardware_id="",
-            message=f"recording {len(self._subs)} topics" + (f", waiting for {missing}" if missing else ""),
+            level=level, name=self.get_fully_qualified_name(), hardware_id="", message=message,
             values=[
                 KeyValue(key="topics_subscribed", value=str(len(self._subs))),
                 KeyValue(key="missing_expected", value=",".join(missing)),
                 KeyValue(key="messages_written", value=str(self._writer.message_count)),
                 KeyValue(key="output", value=self._output),
+                KeyValue(key="write_error", value=str(self.write_error or "")),
+                KeyValue(key="messages_dropped", value=str(self.dropped)),
             ],
         )
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self._diag_pub.publish(msg)
-
-    @property
-    def subscribed_topics(self) -> list[str]:
-        return sorted(self._subs)
 
     drain_timeout_s = 8.0  # within gpc_experiment's default 10 s grace before SIGKILL
 
@@ -260,13 +294,33 @@ class McapRecorderNode(Node):
             self.destroy_subscription(sub)
         for timer in (self._discovery_timer, self._flush_timer, self._diag_timer):
             self.destroy_timer(timer)
-        self._writer.close()
+        try:
+            self._writer.close()
+        except BagWriteError as exc:
+            self._on_write_error(exc)
         counts = {name: t.count for name, t in self._writer.topics.items()}
-        self.get_logger().info(f"closed bag {self._output}: {sum(counts.values())} messages {counts}")
+        if self.write_error is None:
+            self.get_logger().info(f"closed bag {self._output}: {sum(counts.values())} messages {counts}")
+        else:
+            self.get_logger().error(
+                f"bag {self._output} is unfinished: {sum(counts.values())} messages written before {self.write_error}, "
+                f"{self.dropped} dropped after; recover it with: bag_reindex {self._output}")
 
 
 def main(args: list[str] | None = None) -> None:
-    sys.exit(run_node(McapRecorderNode, args))
+    """Console entry point: exit 0 on a clean close, ``EXIT_RUN_FAILED`` if a write failed."""
+    made: list[McapRecorderNode] = []
+
+    def McapRecorderNode_(**kwargs: Any) -> McapRecorderNode:  # noqa: N802 - run_node names messages after it
+        node = McapRecorderNode(**kwargs)
+        made.append(node)
+        return node
+
+    McapRecorderNode_.__name__ = McapRecorderNode.__name__
+    code = run_node(McapRecorderNode_, args)
+    if code == 0 and made and made[0].write_error is not None:
+        code = EXIT_RUN_FAILED
+    sys.exit(code)
 
 
 if __name__ == "__main__":

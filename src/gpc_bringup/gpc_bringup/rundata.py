@@ -24,10 +24,13 @@ from typing import Any
 import numpy as np
 
 from gpc_msgs_py.contract import (
+    DIAGNOSTICS_TOPIC,
     EFFORT_COMMANDS_TOPIC,
     JOINT_STATES_TOPIC,
     REFERENCE_TRAJECTORY_TOPIC,
+    SIM_STATUS_NAME,
     TRUE_JOINT_STATES_TOPIC,
+    SimDiag,
     status_topic,
 )
 from gpc_msgs_py.status import STATUS_FIELDS
@@ -74,6 +77,16 @@ class RunData:
     q_true_rad : numpy.ndarray, shape (N, n), optional
         True state, when the simulator's measurement model was on (the bag loader fills it only when
         ``/sim/true_joint_states`` has a message at every ``/joint_states`` stamp).
+    sim_diagnostics : dict of str to str, optional
+        The key/values (:class:`gpc_msgs_py.contract.SimDiag`) of the simulator's last main
+        ``/diagnostics`` status in the bag (the one reporting ``finished`` if any); ``None`` when the
+        bag holds none (or the run is offline).
+    bag_recovered : str
+        How the bag was recovered (``bag_reindex``'s note in ``metadata.yaml``), ``""`` for a bag
+        its recorder closed, or for an offline run.
+    commands_beyond_limit : numpy.ndarray, shape (n,), optional
+        Number of effort commands per joint with ``|u| > tau_max`` (they were saturated); ``None``
+        when unknown (offline).
     """
 
     label: str
@@ -92,6 +105,9 @@ class RunData:
     move_end_s: float
     status: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     q_true_rad: np.ndarray | None = None
+    sim_diagnostics: dict[str, str] | None = None
+    bag_recovered: str = ""
+    commands_beyond_limit: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.validate()
@@ -138,6 +154,11 @@ class RunData:
             raise RunDataError(f"run {self.label!r}: dt_s={self.dt_s} must be > 0")
         self.dt_s = float(self.dt_s)
         self.move_end_s = float(self.move_end_s)
+        if self.commands_beyond_limit is not None:
+            arr = np.asarray(self.commands_beyond_limit, dtype=np.int64)
+            if arr.shape != (n,):
+                raise RunDataError(f"run {self.label!r}: commands_beyond_limit must have {n} counts, got {arr!r}")
+            self.commands_beyond_limit = arr
         for joint, fields in self.status.items():
             if joint not in self.joint_names:
                 raise RunDataError(f"run {self.label!r}: status joint {joint!r} not in {list(self.joint_names)}")
@@ -288,16 +309,23 @@ def run_data_from_bag(
             if all(r is not None for r in rows):
                 q_true = np.asarray(tj.position, dtype=float)[np.asarray(rows)][:, cols]
 
-        wanted = [REFERENCE_TRAJECTORY_TOPIC, EFFORT_COMMANDS_TOPIC] + [status_topic(j) for j in joints]
+        recovered = reader.recovered
+        wanted = [REFERENCE_TRAJECTORY_TOPIC, EFFORT_COMMANDS_TOPIC, DIAGNOSTICS_TOPIC] + [status_topic(j) for j in joints]
         trajectories: list[Any] = []
         stamp_row = _index_by_stamp(t_ns)
         tau = np.full((N, n), np.nan)
         status_rows: dict[str, list[tuple[float, ...]]] = defaultdict(list)
         status_of = {status_topic(j): j for j in joints}
         modes: set[str] = set()
+        sim_diag: dict[str, str] | None = None
         for topic, msg, _log_ns, _pub_ns in reader.messages(topics=[t for t in wanted if t in topics]):
             if topic == REFERENCE_TRAJECTORY_TOPIC:
                 trajectories.append(msg)
+            elif topic == DIAGNOSTICS_TOPIC:
+                values = sim_status_values(msg)
+                if values is not None and (sim_diag is None or sim_diag.get(SimDiag.FINISHED) != "1"
+                                           or values.get(SimDiag.FINISHED) == "1"):
+                    sim_diag = values
             elif topic == EFFORT_COMMANDS_TOPIC:
                 stamp = stamp_to_ns(msg.header.stamp)
                 k = stamp_row.get(stamp)
@@ -330,6 +358,8 @@ def run_data_from_bag(
     if effort is not None:
         shifted = np.vstack([effort[1:], np.full((1, n), np.nan)])
         tau[missing] = shifted[missing]
+    with np.errstate(invalid="ignore"):
+        beyond = np.sum(np.abs(tau) > tau_max, axis=0).astype(np.int64)
     tau = np.clip(tau, -tau_max, tau_max)  # NaN stays NaN; the simulator saturates commands the same way
     for k in range(N):
         row = np.isnan(tau[k])
@@ -349,5 +379,13 @@ def run_data_from_bag(
         label=label or mode, mode=mode, joint_names=joints, t_s=t_s, q_rad=q, qd_rad_s=qd, tau_nm=tau,
         q_ref_rad=q_ref, qd_ref_rad_s=qd_ref, q_initial_rad=q[0].copy(), q_desired_rad=q_desired,
         tau_max_nm=tau_max, dt_s=dt_s, move_end_s=move_end_s, status=status,
-        q_true_rad=q_true,
+        q_true_rad=q_true, sim_diagnostics=sim_diag, bag_recovered=recovered, commands_beyond_limit=beyond,
     )
+
+
+def sim_status_values(msg: Any) -> dict[str, str] | None:
+    """Key/values of the simulator's main status (:data:`SIM_STATUS_NAME`) in a DiagnosticArray, else ``None``."""
+    for status in getattr(msg, "status", ()):
+        if str(status.name).lstrip("/") == SIM_STATUS_NAME:
+            return {str(kv.key): str(kv.value) for kv in status.values}
+    return None

@@ -7,14 +7,16 @@ as ``ros2 bag record -s mcap`` writes them, so ``ros2 bag info/play``, Foxglove,
 """
 from __future__ import annotations
 
-from gpc_msgs_py.bag.errors import BagError, BagExistsError, BagFormatError, BagSchemaError, BagTopicError
+from gpc_msgs_py.bag.errors import (
+    BagError, BagExistsError, BagFormatError, BagSchemaError, BagTopicError, BagWriteError,
+)
 from gpc_msgs_py.bag.qos import make_qos_dict, qos_from_dict, qos_to_dict
 from gpc_msgs_py.bag.reader import BagReader, JointStateArrays, TopicInfo
 from gpc_msgs_py.bag.reindex import reindex
 from gpc_msgs_py.bag.writer import BagWriter
 
 __all__ = [
-    "BagError", "BagExistsError", "BagFormatError", "BagSchemaError", "BagTopicError",
+    "BagError", "BagExistsError", "BagFormatError", "BagSchemaError", "BagTopicError", "BagWriteError",
     "BagReader", "BagWriter", "JointStateArrays", "TopicInfo",
     "make_qos_dict", "qos_from_dict", "qos_to_dict", "reindex",
 ]

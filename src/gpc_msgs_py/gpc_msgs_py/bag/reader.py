@@ -27,6 +27,7 @@ from mcap.summary import Summary
 from gpc_msgs_py.bag.errors import BagError, BagFormatError, BagTopicError
 from gpc_msgs_py.bag.qos import parse_qos_profiles
 from gpc_msgs_py.bag.schema import normalize_msgtype
+from gpc_msgs_py.bag.writer import RECOVERED_KEY
 from gpc_msgs_py.messages import stamp_to_ns
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -173,6 +174,8 @@ class BagReader:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self._files: list[McapFile] = []
+        self.custom_data: dict[str, str] = {}
+        """``custom_data`` of ``metadata.yaml`` (empty for a single file)."""
         try:
             if self.path.is_dir():
                 self.topics = self._open_directory()
@@ -198,6 +201,10 @@ class BagReader:
             if info.get("compression_mode", "") not in ("", "none", "None", None):
                 raise BagFormatError(f"{meta_path}: compression_mode {info['compression_mode']!r} is not supported")
             rel = [str(p) for p in info["relative_file_paths"]]
+            custom = info.get("custom_data") or {}
+            if not isinstance(custom, dict):
+                raise BagFormatError(f"{meta_path}: custom_data must be a mapping, got {custom!r}")
+            self.custom_data = {str(k): str(v) for k, v in custom.items()}
             topics: dict[str, TopicInfo] = {}
             for entry in info["topics_with_message_count"]:
                 tm = entry["topic_metadata"]
@@ -226,6 +233,11 @@ class BagReader:
                 raise BagFormatError(
                     f"bag {self.path}: metadata.yaml says {t.count} messages on {t.name!r}, the files hold {counts.get(t.name, 0)}")
         return topics
+
+    @property
+    def recovered(self) -> str:
+        """How ``bag_reindex`` recovered this bag (its note in ``metadata.yaml``), ``""`` if it did not."""
+        return self.custom_data.get(RECOVERED_KEY, "")
 
     def _topics_from_files(self) -> dict[str, TopicInfo]:
         topics: dict[str, TopicInfo] = {}

@@ -5,9 +5,15 @@ For each file that does not pass the reader's checks, every record that reached 
 order until the first truncated or corrupt one (chunk CRCs checked); the messages recovered are
 written to a finished MCAP file (same compression, schemas and channels as found) that replaces
 the damaged one, so that readers needing a summary (``rosbags``, ``ros2 bag play``) open it. Then
-``metadata.yaml`` is written from all files. Finished files are left untouched.
+``metadata.yaml`` is written from all files. Finished files are left untouched. A bag that needed
+recovery is marked in ``metadata.yaml``'s ``custom_data`` (key
+:data:`gpc_msgs_py.bag.writer.RECOVERED_KEY`), so that a report on it can say the run was recovered.
 
-CLI: ``bag_reindex BAGDIR`` (exit 0, prints the summary; exit 1 with a message on error).
+A failure to write (a full disk) removes the temporary file and leaves the damaged file and any
+``metadata.yaml`` as they were: free space and run it again.
+
+CLI: ``bag_reindex BAGDIR`` (exit 0, prints the summary; exit 1 with a one-line message on error,
+e.g. "no space left on device writing …").
 """
 from __future__ import annotations
 
@@ -22,11 +28,15 @@ from typing import Sequence
 from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from gpc_msgs_py.bag.errors import BagError, BagFormatError
+import yaml
+
+from gpc_msgs_py.bag.errors import BagError, BagFormatError, BagWriteError
 from gpc_msgs_py.bag.qos import parse_qos_profiles
 from gpc_msgs_py.bag.reader import McapFile
 from gpc_msgs_py.bag.schema import normalize_msgtype
-from gpc_msgs_py.bag.writer import FileRecord, McapFileWriter, TopicRecord, build_metadata, write_metadata_yaml
+from gpc_msgs_py.bag.writer import (
+    METADATA_FILE, RECOVERED_KEY, FileRecord, McapFileWriter, TopicRecord, build_metadata, write_metadata_yaml,
+)
 
 _INDEX_RE = re.compile(r"_(\d+)\.mcap$")
 
@@ -73,10 +83,13 @@ def _from_finished(f: McapFile) -> _Recovered:
 
 
 def _recover(path: Path) -> _Recovered:
-    """Copy every readable message of an unfinished file into a finished one that replaces it."""
+    """Copy every readable message of an unfinished file into a finished one that replaces it.
+
+    Reading stops at the first truncated or corrupt record (the tail is dropped). A write error
+    (:class:`BagWriteError`, e.g. a full disk) removes the temporary copy and leaves ``path`` as it was.
+    """
     tmp = path.with_name(f".{path.name}.reindex")
-    if tmp.exists():
-        tmp.unlink()
+    tmp.unlink(missing_ok=True)
     rec = _Recovered(FileRecord(path.name))
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
@@ -84,8 +97,13 @@ def _recover(path: Path) -> _Recovered:
     out: McapFileWriter | None = None
     size = path.stat().st_size
 
-    def handle(record: object) -> None:
+    def writer(compression: str | None) -> McapFileWriter:
         nonlocal out
+        if out is None:
+            out = McapFileWriter(tmp, compression, 1 << 20)
+        return out
+
+    def handle(record: object) -> None:
         if isinstance(record, Schema):
             schemas[record.id] = record
         elif isinstance(record, Channel):
@@ -95,42 +113,57 @@ def _recover(path: Path) -> _Recovered:
                 by_topic[record.topic] = topic
                 rec.topics.append(topic)
                 schema = schemas[record.schema_id]
-                assert out is not None
-                out.add_topic(topic, (schema.encoding, schema.data))
+                writer(None).add_topic(topic, (schema.encoding, schema.data))
         elif isinstance(record, Message):
             ch = channels.get(record.channel_id)
             if ch is None:
                 raise BagFormatError(f"{path}: message on unknown channel {record.channel_id}")
-            out.mcap.add_message(out.channels[ch.topic], record.log_time, record.data, record.publish_time, record.sequence)
+            w = writer(None)
+            w.mcap.add_message(w.channels[ch.topic], record.log_time, record.data, record.publish_time, record.sequence)
             rec.file.add(record.log_time)
             rec.counts[ch.topic] = rec.counts.get(ch.topic, 0) + 1
 
-    with open(path, "rb") as fh:
-        reader = StreamReader(fh, skip_magic=False, emit_chunks=True, record_size_limit=max(size, 1))
-        records = reader.records
-        try:
-            while True:
-                try:
-                    record = next(records)
-                except StopIteration:
-                    break
-                if isinstance(record, Chunk):
-                    inner = list(breakup_chunk(record, validate_crc=True))
-                    if out is None:
-                        out = McapFileWriter(tmp, record.compression or None, 1 << 20)
-                    for r in inner:
-                        handle(r)
-                elif isinstance(record, (Schema, Channel, Message)):
-                    if out is None:
-                        out = McapFileWriter(tmp, None, 1 << 20)
-                    handle(record)
-        except Exception:  # truncated or corrupt tail: keep everything before it
-            rec.dropped_tail = True
-    if out is None:
-        out = McapFileWriter(tmp, None, 1 << 20)
-    out.close(build_metadata(rec.topics, [rec.file]))
-    os.replace(tmp, path)
+    try:
+        with open(path, "rb") as fh:
+            reader = StreamReader(fh, skip_magic=False, emit_chunks=True, record_size_limit=max(size, 1))
+            records = reader.records
+            try:
+                while True:
+                    try:
+                        record = next(records)
+                    except StopIteration:
+                        break
+                    if isinstance(record, Chunk):
+                        inner = list(breakup_chunk(record, validate_crc=True))
+                        writer(record.compression or None)
+                        for r in inner:
+                            handle(r)
+                    elif isinstance(record, (Schema, Channel, Message)):
+                        handle(record)
+            except (BagWriteError, OSError):
+                raise
+            except Exception:  # truncated or corrupt tail (mcap raises many types): keep everything before it
+                rec.dropped_tail = True
+        writer(None).close(build_metadata(rec.topics, [rec.file]))
+        os.replace(tmp, path)
+    except BaseException as exc:
+        if out is not None:
+            out.abandon()
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise BagFormatError(f"cannot read {path}: {(exc.strerror or type(exc).__name__).lower()}") from None
+        raise
     return rec
+
+
+def _previous_custom_data(bag_dir: Path) -> dict[str, str] | None:
+    """``custom_data`` of a readable ``metadata.yaml`` (``{}`` when it has none), ``None`` when there is none."""
+    try:
+        info = yaml.safe_load((bag_dir / METADATA_FILE).read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+        custom = info.get("custom_data") or {}
+        return {str(k): str(v) for k, v in dict(custom).items()}
+    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError, AttributeError):
+        return None
 
 
 def reindex(path: str | Path) -> Path:
@@ -145,6 +178,9 @@ def reindex(path: str | Path) -> Path:
     paths = _bag_files(bag_dir)
     if not paths:
         raise BagFormatError(f"bag directory {bag_dir} holds no .mcap file")
+    custom = _previous_custom_data(bag_dir)
+    needed = custom is None
+    fixed: list[str] = []
     recovered: list[_Recovered] = []
     for p in paths:
         try:
@@ -153,7 +189,10 @@ def reindex(path: str | Path) -> Path:
             with open(p, "rb") as fh:
                 if fh.read(8) != b"\x89MCAP0\r\n":
                     raise BagFormatError(f"{p} is not an MCAP file (bad magic); cannot reindex it") from None
-            recovered.append(_recover(p))
+            rec = _recover(p)
+            recovered.append(rec)
+            fixed.append(p.name + (" (its unfinished tail was dropped)" if rec.dropped_tail else ""))
+            needed = True
         else:
             try:
                 recovered.append(_from_finished(f))
@@ -167,7 +206,11 @@ def reindex(path: str | Path) -> Path:
                 raise BagFormatError(f"topic {t.name!r} is {known.msgtype!r} in one file and {t.msgtype!r} in another")
         for name, n in r.counts.items():
             topics[name].count += n
-    return write_metadata_yaml(bag_dir, build_metadata(list(topics.values()), [r.file for r in recovered]))
+    custom = dict(custom or {})
+    if needed:
+        note = "bag_reindex rebuilt metadata.yaml (the writer did not close the bag)"
+        custom[RECOVERED_KEY] = note + (f"; recovered {', '.join(fixed)}" if fixed else "")
+    return write_metadata_yaml(bag_dir, build_metadata(list(topics.values()), [r.file for r in recovered], custom))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -186,6 +229,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"  {t.name} ({t.msgtype}): {t.count}")
     except BagError as exc:
         print(f"bag_reindex: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f"bag_reindex: {args.bag_dir}: {(exc.strerror or type(exc).__name__).lower()}", file=sys.stderr)
         return 1
     return 0
 

@@ -23,7 +23,7 @@ from typing import Any, Mapping, Sequence
 
 from mcap.writer import CompressionType, IndexType, Writer
 
-from gpc_msgs_py.bag.errors import BagError, BagExistsError, BagTopicError
+from gpc_msgs_py.bag.errors import BagError, BagExistsError, BagTopicError, BagWriteError, write_error
 from gpc_msgs_py.bag.qos import check_qos_dict, dump_qos_profiles, dump_yaml, make_qos_dict
 from gpc_msgs_py.bag.schema import SCHEMA_ENCODING, message_definition, normalize_msgtype, type_hash
 
@@ -34,6 +34,8 @@ ROS_DISTRO = "jazzy"
 STORAGE_ID = "mcap"
 METADATA_FILE = "metadata.yaml"
 MIN_SPLIT_SIZE_BYTES = 1024
+RECOVERED_KEY = "gpc_msgs_py.recovered"
+"""``custom_data`` key of ``metadata.yaml`` that ``bag_reindex`` sets: how the bag was recovered."""
 NO_MESSAGES_START_NS = 9223372036854775807
 """rosbag2 leaves ``starting_time`` at ``time_point::max()`` in a bag without messages."""
 
@@ -72,8 +74,12 @@ def _duration(start_ns: int, end_ns: int, count: int) -> int:
     return max(0, end_ns - start_ns) if count else 0
 
 
-def build_metadata(topics: Sequence[TopicRecord], files: Sequence[FileRecord]) -> dict[str, Any]:
-    """The ``rosbag2_bagfile_information`` mapping (version 9), every key present, in rosbag2's order."""
+def build_metadata(topics: Sequence[TopicRecord], files: Sequence[FileRecord],
+                   custom_data: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """The ``rosbag2_bagfile_information`` mapping (version 9), every key present, in rosbag2's order.
+
+    ``custom_data`` is rosbag2's free string-to-string map (``None`` is written as ``null``).
+    """
     counted = [f for f in files if f.count]
     start = min((f.start_ns for f in counted), default=NO_MESSAGES_START_NS)
     end = max((f.end_ns for f in counted), default=0)
@@ -109,20 +115,28 @@ def build_metadata(topics: Sequence[TopicRecord], files: Sequence[FileRecord]) -
             }
             for f in files
         ],
-        "custom_data": None,
+        "custom_data": dict(custom_data) if custom_data else None,
         "ros_distro": ROS_DISTRO,
     }
 
 
 def write_metadata_yaml(bag_dir: Path, info: Mapping[str, Any]) -> Path:
-    """Write ``metadata.yaml`` atomically (temporary file, fsync, rename)."""
+    """Write ``metadata.yaml`` atomically (temporary file, fsync, rename).
+
+    Raises :class:`BagWriteError` (the temporary file removed) when the disk is full or the
+    write fails; an earlier ``metadata.yaml`` is then left as it was.
+    """
     path = bag_dir / METADATA_FILE
     tmp = bag_dir / f".{METADATA_FILE}.tmp"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(dump_yaml({"rosbag2_bagfile_information": dict(info)}))
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(dump_yaml({"rosbag2_bagfile_information": dict(info)}))
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise write_error(path, exc) from None
     return path
 
 
@@ -130,18 +144,25 @@ class WriteThroughFile:
     """A binary file whose every ``write`` reaches the OS at once (no user-space buffer)."""
 
     def __init__(self, path: Path) -> None:
+        self.path = path
         try:
             self._fh = open(path, "xb", buffering=0)
         except FileExistsError:
             raise BagExistsError(f"bag file {path} already exists; refusing to overwrite it") from None
+        except OSError as exc:
+            raise write_error(path, exc) from None
         self._pos = 0
 
     def write(self, data: bytes | bytearray | memoryview) -> int:
+        """Write all of ``data``; raise :class:`BagWriteError` if the OS refuses (e.g. a full disk)."""
         view = memoryview(data)
-        while view.nbytes:
-            n = self._fh.write(view)
-            view = view[n:]
-        self._pos += len(data)
+        try:
+            while view.nbytes:
+                n = self._fh.write(view)
+                self._pos += n
+                view = view[n:]
+        except OSError as exc:
+            raise write_error(self.path, exc) from None
         return len(data)
 
     def tell(self) -> int:
@@ -151,7 +172,10 @@ class WriteThroughFile:
         pass
 
     def fsync(self) -> None:
-        os.fsync(self._fh.fileno())
+        try:
+            os.fsync(self._fh.fileno())
+        except OSError as exc:
+            raise write_error(self.path, exc) from None
 
     def close(self) -> None:
         self._fh.close()
@@ -188,9 +212,16 @@ class McapFileWriter:
         return cid
 
     def close(self, info: Mapping[str, Any]) -> None:
-        self.mcap.add_metadata("rosbag2", {"serialized_metadata": dump_yaml(dict(info))})
-        self.mcap.finish()
-        self.stream.fsync()
+        """Write the rosbag2 metadata record and the summary, fsync and close (closed even on error)."""
+        try:
+            self.mcap.add_metadata("rosbag2", {"serialized_metadata": dump_yaml(dict(info))})
+            self.mcap.finish()
+            self.stream.fsync()
+        finally:
+            self.stream.close()
+
+    def abandon(self) -> None:
+        """Close the file as it is, unfinished (after a write error): ``bag_reindex`` recovers it."""
         self.stream.close()
 
 
@@ -250,6 +281,7 @@ class BagWriter:
         self._topics: dict[str, TopicRecord] = {}
         self._files: list[FileRecord] = []
         self._closed = False
+        self._failed: BagWriteError | None = None
         self._open_next_file()
 
     # -- public API -------------------------------------------------------------------------------
@@ -261,6 +293,16 @@ class BagWriter:
     @property
     def message_count(self) -> int:
         return sum(f.count for f in self._files)
+
+    @property
+    def failed(self) -> BagWriteError | None:
+        """The write error that stopped this writer (``None`` while it works).
+
+        After a :class:`BagWriteError` (e.g. a full disk) the writer accepts nothing more: every
+        call raises it again, and :meth:`close` only closes the file, which stays unfinished and
+        without ``metadata.yaml`` until ``bag_reindex`` recovers what reached the disk.
+        """
+        return self._failed
 
     @property
     def files(self) -> list[Path]:
@@ -295,37 +337,56 @@ class BagWriter:
         except KeyError:
             self._check_open()
             raise BagTopicError(f"topic {topic!r} is not registered (add_topic first); known: {sorted(self._topics)}") from None
-        if self._closed:
+        if self._closed or self._failed is not None:
             self._check_open()
         if log_time_ns < 0:
             raise BagError(f"log_time_ns={log_time_ns} must be >= 0")
         stats = self._stats
-        if stats.count and (
-            (self._split_size is not None and self._file.stream.tell() >= self._split_size)
-            or (self._split_ns is not None and log_time_ns - stats.start_ns > self._split_ns)
-        ):
-            self._split()
-            stats = self._stats
-        self._file.mcap.add_message(
-            self._file.channels[topic], log_time_ns, cdr,
-            log_time_ns if publish_time_ns is None else publish_time_ns, 0,
-        )
+        try:
+            if stats.count and (
+                (self._split_size is not None and self._file.stream.tell() >= self._split_size)
+                or (self._split_ns is not None and log_time_ns - stats.start_ns > self._split_ns)
+            ):
+                self._split()
+                stats = self._stats
+            self._file.mcap.add_message(
+                self._file.channels[topic], log_time_ns, cdr,
+                log_time_ns if publish_time_ns is None else publish_time_ns, 0,
+            )
+        except BagWriteError as exc:
+            self._failed = exc
+            raise
         stats.add(log_time_ns)
         record.count += 1
 
     def flush(self) -> None:
         """Finish the chunk in progress now, so that it survives a crash (smaller chunks compress less)."""
         self._check_open()
-        self._file.mcap.flush()
+        try:
+            self._file.mcap.flush()
+        except BagWriteError as exc:
+            self._failed = exc
+            raise
 
     def close(self) -> None:
-        """Finish the last file (rosbag2 record, summary) and write ``metadata.yaml``. Idempotent."""
+        """Finish the last file (rosbag2 record, summary) and write ``metadata.yaml``. Idempotent.
+
+        After a write error (:attr:`failed`) it only closes the file. Raises :class:`BagWriteError`
+        when finishing fails (the file is closed; the bag then needs ``bag_reindex``).
+        """
         if self._closed:
             return
         self._closed = True
+        if self._failed is not None:
+            self._file.abandon()
+            return
         info = self.metadata()
-        self._file.close(info)
-        write_metadata_yaml(self.path, info)
+        try:
+            self._file.close(info)
+            write_metadata_yaml(self.path, info)
+        except BagWriteError as exc:
+            self._failed = exc
+            raise
 
     def metadata(self) -> dict[str, Any]:
         """The ``metadata.yaml`` mapping for what has been written so far."""
@@ -339,6 +400,8 @@ class BagWriter:
 
     # -- internals --------------------------------------------------------------------------------
     def _check_open(self) -> None:
+        if self._failed is not None:
+            raise BagWriteError(f"bag {self.path} stopped writing after: {self._failed}", self._failed.errno)
         if self._closed:
             raise BagError(f"bag {self.path} is closed")
 
