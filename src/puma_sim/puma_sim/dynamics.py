@@ -15,12 +15,12 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 import pinocchio as pin
 
+from puma_sim.parameters import INTEGRATORS
 from puma_sim.robot import FLANGE_FRAME_NAME, RobotDescription, build_pinocchio_model, check_positions
 
 if TYPE_CHECKING:
     from puma_sim.measurement import MeasurementModel
 
-INTEGRATORS = ("semi_implicit_euler", "rk4")
 
 
 class ArmDynamics:

@@ -9,28 +9,12 @@ import math
 from typing import Any, Mapping
 
 from gpc_msgs_py.contract import JOINT_NAMES
-from puma_sim.dynamics import INTEGRATORS, ArmDynamics, ArmSimulator
+from puma_sim.dynamics import ArmDynamics, ArmSimulator
 from puma_sim.measurement import MeasurementModel
+from puma_sim.parameters import INTEGRATORS, MODEL_PARAMETERS, PARAMETERS, Q_INITIAL_TABLE_II  # noqa: F401 (re-export)
 from puma_sim.robot import RobotModelError, check_positions, load_robot
 
-Q_INITIAL_TABLE_II = [0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0]
-"""Seed paper Table II, initial joint angles, rad."""
-
-MODEL_PARAMETER_DEFAULTS: dict[str, Any] = {
-    "dt": 1e-3,
-    "initial_positions": Q_INITIAL_TABLE_II,
-    "model_file": "",
-    "payload_mass": 5.0,
-    "friction": False,
-    "armature": True,
-    "integrator": "semi_implicit_euler",
-    "measurement.enabled": False,
-    "measurement.counts_per_rev": [0.0] * 6,
-    "measurement.position_noise": 0.0,
-    "measurement.velocity_noise": 0.0,
-    "measurement.delay_steps": 0,
-    "measurement.seed": 0,
-}
+MODEL_PARAMETER_DEFAULTS: dict[str, Any] = {name: PARAMETERS[name].default for name in MODEL_PARAMETERS}
 """The parameters that define the simulated arm, with the node's defaults."""
 
 

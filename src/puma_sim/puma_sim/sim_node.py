@@ -16,7 +16,6 @@ running, the pending state is re-published with the reset content and answers mu
 """
 from __future__ import annotations
 
-import math
 import sys
 import time
 from typing import Any
@@ -38,14 +37,12 @@ from gpc_msgs_py.contract import (
 )
 from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.messages import parse_effort_command
-from gpc_msgs_py.node_runtime import ConfigError, Rejections, descriptor, run_node
+from gpc_msgs_py.node_runtime import ConfigError, Rejections, check_overrides, declare_parameters, run_node
 from gpc_msgs_py.qos import CLOCK_QOS, COMMAND_QOS, STATE_QOS, STATUS_QOS
-from puma_sim.setup_from_parameters import (
-    MODEL_PARAMETER_DEFAULTS, Q_INITIAL_TABLE_II, SimParameterError, simulator_from_parameters,
-)
+from puma_sim.parameters import MODEL_PARAMETERS, PARAMETERS
+from puma_sim.setup_from_parameters import SimParameterError, simulator_from_parameters
 from puma_sim.stepping import SimStepper, TimeoutEvent
 
-STEPPING_MODES = ("lockstep", "realtime")
 WATCHDOG_PERIOD_S = 0.01
 FINISH_LINGER_S = 0.25
 MAX_FREE_RUN_STEPS_PER_TICK = 200
@@ -71,7 +68,8 @@ class PumaSimNode(Node):
         super().__init__("puma_sim", **kwargs)
         self.done = False
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._declare()
+        declare_parameters(self, PARAMETERS)
+        check_overrides(self)
         self._configure()
         self.rejections = Rejections(self)
         self._republished = 0
@@ -103,54 +101,23 @@ class PumaSimNode(Node):
             f"payload {self.robot.payload_mass_kg:g} kg, controlled {list(self.stepper.controlled)}")
 
     # ---------------------------------------------------------------------------------------------- setup
-    def _declare(self) -> None:
-        d = descriptor
-        self.declare_parameter("dt", 1e-3, d("simulation step (s)", read_only=True, float_range=(1e-5, 0.1)))
-        self.declare_parameter("duration", 10.0, d("simulated time to run (s); 0 = until stopped", read_only=True, float_range=(0.0, 1e6)))
-        self.declare_parameter("initial_positions", Q_INITIAL_TABLE_II, d("initial joint angles (rad), one per joint, within the joint limits; default seed Table II", read_only=True))
-        self.declare_parameter("model_file", "", d("robot YAML ('' = share/puma_sim/config/puma560.yaml)", read_only=True))
-        self.declare_parameter("payload_mass", 5.0, d("point mass at the flange (kg)", read_only=True, float_range=(0.0, 50.0)))
-        self.declare_parameter("friction", False, d("viscous + smoothed Coulomb joint friction", read_only=True))
-        self.declare_parameter("armature", True, d("drive-train armature G^2 Jm on the mass-matrix diagonal", read_only=True))
-        self.declare_parameter("integrator", "semi_implicit_euler", d("semi_implicit_euler | rk4", read_only=True, constraints="one of semi_implicit_euler, rk4"))
-        self.declare_parameter("measurement.enabled", False, d("pass the state through the sensor model", read_only=True))
-        self.declare_parameter("measurement.counts_per_rev", [0.0] * 6, d("encoder counts per joint revolution (0 = ideal), one per joint", read_only=True))
-        self.declare_parameter("measurement.position_noise", 0.0, d("position noise std (rad)", read_only=True, float_range=(0.0, 1.0)))
-        self.declare_parameter("measurement.velocity_noise", 0.0, d("velocity noise std (rad/s)", read_only=True, float_range=(0.0, 10.0)))
-        self.declare_parameter("measurement.delay_steps", 0, d("measurement delay (steps)", read_only=True, int_range=(0, 1000)))
-        self.declare_parameter("measurement.seed", 0, d("noise seed", read_only=True, int_range=(0, 2**31 - 1)))
-        self.declare_parameter("stepping", "lockstep", d("lockstep | realtime", read_only=True, constraints="one of lockstep, realtime"))
-        self.declare_parameter("controlled_joints", list(JOINT_NAMES), d("joints whose commands are waited for / watched", read_only=True))
-        self.declare_parameter("command_timeout", 0.5, d("wall time (s) after which a silent controlled joint is timed out", float_range=(0.01, 60.0)))
-        self.declare_parameter("hold_steps", 20, d("steps the last command is held after a timeout, before braking", int_range=(0, 1_000_000)))
-        self.declare_parameter("republish_period", 0.05, d("re-publish an unanswered state after this wall time (s)", float_range=(0.001, 10.0)))
-        self.declare_parameter("wait_for_subscribers", [], d("start gate: entries 'topic:count'; state 0 waits until each topic has count subscriptions", read_only=True, dynamic_typing=True))
-        self.declare_parameter("start_settle", 0.2, d("wall time (s) waited after the start gate opens", read_only=True, float_range=(0.0, 60.0)))
-        self.declare_parameter("clock_every", 1, d("publish /clock every N states (>= 1); every node with use_sim_time "
-                                                   "receives each one, so a larger N saves CPU in lockstep", int_range=(1, 1_000_000)))
-        self.declare_parameter("flange_pose_every", 10, d("publish /flange_pose every N states (0 = never)", int_range=(0, 1_000_000)))
-
     def _p(self, name: str) -> Any:
         return self.get_parameter(name).value
 
     def _configure(self) -> None:
         dt = float(self._p("dt"))
         duration = float(self._p("duration"))
-        if not (math.isfinite(duration) and duration >= 0.0):
-            raise ConfigError(f"duration={duration!r} must be >= 0 s")
         steps = round(duration / dt)
         if duration > 0.0 and abs(steps * dt - duration) > 1e-9 * max(1.0, duration):
             self.get_logger().warning(f"duration={duration:g} s is not a multiple of dt={dt:g} s; running {steps} steps")
         try:
-            self.sim = simulator_from_parameters({name: self._p(name) for name in MODEL_PARAMETER_DEFAULTS})
+            self.sim = simulator_from_parameters({name: self._p(name) for name in MODEL_PARAMETERS})
         except SimParameterError as exc:
             raise ConfigError(str(exc)) from None
         self.dynamics = self.sim.dynamics
         self.robot = self.dynamics.robot
         self.measurement_on = self.sim.measurement is not None
         self.stepping = self._p("stepping")
-        if self.stepping not in STEPPING_MODES:
-            raise ConfigError(f"stepping={self.stepping!r} must be one of {list(STEPPING_MODES)}")
         controlled = list(self._p("controlled_joints"))
         bad = [j for j in controlled if j not in JOINT_NAMES]
         if bad or not controlled or len(set(controlled)) != len(controlled):
@@ -182,18 +149,7 @@ class PumaSimNode(Node):
         return gate
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        for p in params:
-            v = p.value
-            if p.name == "command_timeout" and not (isinstance(v, float) and 0.01 <= v <= 60.0):
-                return SetParametersResult(successful=False, reason=f"command_timeout={v!r} must be in [0.01, 60] s")
-            if p.name == "hold_steps" and not (isinstance(v, int) and 0 <= v <= 1_000_000):
-                return SetParametersResult(successful=False, reason=f"hold_steps={v!r} must be an integer in [0, 1000000]")
-            if p.name == "republish_period" and not (isinstance(v, float) and 0.001 <= v <= 10.0):
-                return SetParametersResult(successful=False, reason=f"republish_period={v!r} must be in [0.001, 10] s")
-            if p.name == "clock_every" and not (isinstance(v, int) and v >= 1):
-                return SetParametersResult(successful=False, reason=f"clock_every={v!r} must be an integer >= 1")
-            if p.name == "flange_pose_every" and not (isinstance(v, int) and v >= 0):
-                return SetParametersResult(successful=False, reason=f"flange_pose_every={v!r} must be an integer >= 0")
+        # Types and ranges are enforced by the descriptors (puma_sim.parameters) before this runs.
         for p in params:
             if p.name == "command_timeout":
                 self.stepper.command_timeout_s = float(p.value)
