@@ -17,6 +17,7 @@ from rclpy.serialization import serialize_message
 from gpc_bringup.report import main
 from gpc_bringup.rundata import RunDataError, run_data_from_bag
 from gpc_msgs_py.contract import (
+    EXIT_RUN_INVALID,
     EFFORT_COMMANDS_TOPIC,
     JOINT_NAMES,
     JOINT_STATES_TOPIC,
@@ -168,9 +169,18 @@ def test_cli_end_to_end(bag: Path, tmp_path: Path) -> None:
     exe = resolve_executable("gpc_bringup", "gpc_report")
     proc = subprocess.run([str(exe), str(bag), str(rls), "-o", str(out)], capture_output=True, text=True,
                           timeout=120)
-    assert proc.returncode == 0, proc.stderr
+    # Both runs end (2.59 s) before their reference (2.65 s), and one command of joint1 was beyond its limit.
+    assert proc.returncode == EXIT_RUN_INVALID, proc.stderr
     assert "nr (nr)" in proc.stdout and "rls (rls)" in proc.stdout and "paper nr" in proc.stdout
+    assert proc.stdout.startswith("INVALID: ")
     report = json.loads((out / "report.json").read_text())
+    assert report["valid"] is False
+    for label in ("nr", "rls"):
+        assert report[label]["invalid_reasons"] == [
+            "ended before the motion ended: the last state is at t = 2.590 s, the reference moves until 2.650 s "
+            "(its final errors are taken mid-move)",
+            "joint1: 1 torque commands beyond the actuator limit 97.6 N m were saturated"]
+    assert report["invalid_reasons"][0].startswith("nr: ended before the motion ended")
     assert report["meta"]["labels"] == ["nr", "rls"]
     ex = expected_arrays()
     np.testing.assert_allclose([report["nr"]["joints"][j]["final_rad"] for j in JOINT_NAMES], ex["q"][-1])

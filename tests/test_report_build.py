@@ -60,7 +60,9 @@ def built(runs: list[RunData], tmp_path_factory: pytest.TempPathFactory) -> tupl
 def test_json_on_disk_equals_returned_dict(built: tuple[dict, Path]) -> None:
     report, out = built
     assert json.loads((out / "report.json").read_text()) == report
-    assert set(report) == {"nr", "rls", "paper", "meta", "extra"}
+    assert set(report) == {"valid", "invalid_reasons", "nr", "rls", "paper", "meta", "extra"}
+    assert report["valid"] is True and report["invalid_reasons"] == []
+    assert report["nr"]["valid"] is True and report["nr"]["realtime"]["deadline_misses"] is None
     assert report["extra"] == {"config": {"N2": 10, "lambda": 0.1}}
 
 
@@ -100,7 +102,8 @@ def test_summary_table_lists_runs_and_paper(built: tuple[dict, Path]) -> None:
     report, _ = built
     text = summary_table(report)
     lines = text.splitlines()
-    assert lines[0].startswith("run") and len(lines) == 2 + 2 + 2
+    assert lines[0] == "every run is valid"
+    assert lines[1].startswith("run") and len(lines) == 1 + 2 + 2 + 2
     assert any(line.startswith("nr (nr)") for line in lines)
     assert any(line.startswith("paper rls") and "0.7681" in line and "3469.0" in line for line in lines)
     nr_line = next(line for line in lines if line.startswith("nr (nr)"))

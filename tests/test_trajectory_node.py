@@ -124,4 +124,38 @@ def test_invalid_startup_configuration_exits_with_code_2(start_node) -> None:
     proc = start_node([str(exe), "--ros-args", "-p", "profile:=zigzag"])
     proc.proc.wait(30)
     assert proc.proc.returncode == 2, proc.output
-    assert "profile='zigzag' is not one of" in proc.output
+    assert "profile='zigzag' must be one of" in proc.output
+
+
+@pytest.mark.parametrize(("override", "message"), [
+    ("move_tme:=3.0", "move_tme: no such parameter of /trajectory_publisher; did you mean move_time?"),
+    ("sinusoid.phasee:=1.0", "sinusoid.phasee: no such parameter of /trajectory_publisher; did you mean sinusoid.phase?"),
+])
+def test_undeclared_override_is_refused_in_one_line(start_node, override: str, message: str) -> None:
+    exe = resolve_executable("trajectory_publisher", "trajectory_publisher")
+    proc = start_node([str(exe), "--ros-args", "-p", override])
+    proc.proc.wait(30)
+    assert proc.proc.returncode == 2, proc.output
+    lines = [ln for ln in proc.output.splitlines() if "configuration error" in ln]
+    assert len(lines) == 1 and lines[0].endswith(message), proc.output
+    assert "Traceback" not in proc.output
+
+
+def test_parameter_table_is_what_the_node_declares(rclpy_context) -> None:
+    from trajectory_publisher.parameters import PARAMETERS, PLAN_PARAMETERS
+    from trajectory_publisher.profiles import PlanRequest, plan_request_from_parameters
+    from trajectory_publisher.publisher_node import TrajectoryPublisherNode
+
+    node = TrajectoryPublisherNode(context=rclpy_context)
+    try:
+        declared = set(node.list_parameters([], 0).names) - {"use_sim_time", "start_type_description_service"}
+        assert declared == set(PARAMETERS)
+        for name, spec in PARAMETERS.items():
+            assert node.get_parameter(name).value == spec.default, name
+    finally:
+        node.destroy_node()
+    assert set(PLAN_PARAMETERS) <= set(PARAMETERS)
+    request = plan_request_from_parameters({})
+    assert isinstance(request, PlanRequest)
+    assert request.move_time_s == PARAMETERS["move_time"].default
+    assert list(request.goal_positions) == PARAMETERS["goal_positions"].default

@@ -19,11 +19,26 @@ Then it builds ``OUT/report.md`` and ``OUT/report.json`` from the bags (run timi
 ``extra.timing``) and prints the summary table.
 
 A node that dies before the simulator finishes stops the run: the launcher names it, prints its exit
-status and the tail of its log, stops the others (the bag is closed) and exits 1. Ctrl-C stops
-everything the same way and exits 130. Usage or configuration errors exit 2.
+status and the tail of its log, stops the others (the bag is closed) and exits 1; a bag left
+unclosed (e.g. the recorder found the disk full) is named with the exact ``bag_reindex`` command
+that recovers it. Ctrl-C stops everything the same way and exits 130.
 
-Re-using ``--out``: an earlier run's ``OUT/<mode>`` directories and report files are moved aside
-to ``OUT/previous-<YYYYmmdd-HHMMSS>/`` (printed), never overwritten or deleted.
+Before anything starts, usage and configuration errors exit 2 with one line: a path that cannot be
+used (``--config``/``--sweep`` a directory or not UTF-8 text, ``--out`` a file or not writable), a
+key no node of the stack declares, a value of the wrong type or out of range, ``dt`` differing
+between the simulator and a controller, torque limits beyond the actuator's, a ``--duration``
+under one step or beyond the simulator's limit (:mod:`gpc_bringup.config_check`).
+
+A run that completes but is invalid (:mod:`gpc_bringup.validity`: it ended before the motion
+ended, its bag was recovered, the simulator marked it invalid, the safety layer tripped, commands
+were saturated) gets its report, marked INVALID with the reasons, and exits 3. ``--allow-short``
+permits a run shorter than the motion (and nothing else); with ``--no-report`` the runs are still
+judged.
+
+``--out`` is locked (:class:`gpc_bringup.outdir.OutputLock`) for the whole run, live or offline:
+a second run on it exits 2 naming the first one's pid. An earlier run's ``OUT/<mode>`` directories,
+reports, sweep table and timing are moved aside to ``OUT/previous-<YYYYmmdd-HHMMSS>/`` (printed),
+never overwritten or deleted.
 
 ``--offline`` runs the same experiment without ROS (:func:`gpc_bringup.offline.run_offline`);
 with ``--sweep FILE`` it runs a parameter sweep into ``OUT/sweep.csv``. ``--composed`` runs all
@@ -42,6 +57,7 @@ import json
 import math
 import os
 import re
+import shlex
 import signal
 import sys
 import time
@@ -65,16 +81,17 @@ from gpc_bringup.composed import (
     node_cli_args,
     wait_for,
 )
+from gpc_bringup.config_check import check_duration, check_stack_config, check_sweep
 from gpc_bringup.errors import ExperimentConfigError
 from gpc_bringup.outdir import OutputLock, prepare_out
 from gpc_bringup.supervisor import ManagedProcess, describe_exit, reserve_domain, stop_all
 from gpc_bringup.user_paths import check_output_dir, read_input_file
-from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC
+from gpc_msgs_py.contract import (
+    DIAGNOSTICS_TOPIC, EXIT_CONFIG_ERROR, EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN_FAILED, EXIT_RUN_INVALID,
+    JOINT_STATES_TOPIC,
+)
 
-EXIT_OK = 0
-EXIT_RUN_FAILED = 1
-EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
+EXIT_USAGE = EXIT_CONFIG_ERROR
 MODES: tuple[str, ...] = ("nr", "rls")
 CONTROLLER_PACKAGE = ("gpc_controller", "gpc_node")
 NODE_EXECUTABLES: dict[str, tuple[str, str]] = {
@@ -568,7 +585,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds without simulator progress before the run is declared failed (default 30)")
     p.add_argument("--grace", type=float, default=10.0, metavar="S",
                    help="seconds a node has to stop after SIGINT before SIGKILL (default 10)")
-    p.add_argument("--no-report", action="store_true", help="skip the report (bags only)")
+    p.add_argument("--no-report", action="store_true", help="skip the report files (the runs are still judged)")
+    p.add_argument("--allow-short", action="store_true",
+                   help="a run that ends before the reference motion ends (e.g. a short --duration) is not invalid; "
+                        "nothing else is permitted")
     return p
 
 
@@ -580,7 +600,7 @@ def _validate(args: argparse.Namespace) -> None:
     if args.sweep is not None and not args.offline:
         raise ExperimentConfigError("--sweep needs --offline")
     if args.sweep is not None:
-        read_input_file(args.sweep, "sweep file")
+        check_sweep(read_input_file(args.sweep, "sweep file"), str(args.sweep))
     if args.offline and (args.composed or args.realtime or args.domain_id is not None):
         raise ExperimentConfigError("--offline runs no ROS nodes: --composed, --realtime and --domain-id do not apply")
     for name in ("start_timeout", "stall_timeout", "grace"):
@@ -595,35 +615,70 @@ def _default_config() -> Path:
     return share_file("gpc_bringup", "config/paper.yaml")
 
 
-def _report(runs: Sequence[Any], out: Path, extra: dict[str, Any]) -> None:
-    from gpc_bringup.report import build_report, summary_table
+def _report(runs: Sequence[Any], out: Path, extra: dict[str, Any], *, allow_short: bool, write: bool) -> int:
+    """Judge the runs, write the report (unless ``write`` is false), print the summary; return the exit code."""
+    from gpc_bringup.report import build_report, summary_table, verdict_lines
+    from gpc_bringup.validity import judge_runs, overall_reasons
 
-    report = build_report(runs, out, extra=extra)
-    print(summary_table(report))
-    print(f"report: {out / 'report.md'}  {out / 'report.json'}")
+    if write:
+        report = build_report(runs, out, extra=extra, allow_short=allow_short)
+        print(summary_table(report))
+        print(f"report: {out / 'report.md'}  {out / 'report.json'}")
+    else:
+        verdicts = judge_runs(runs, allow_short=allow_short)
+        report = {"valid": all(v.valid for v in verdicts.values()), "invalid_reasons": overall_reasons(verdicts),
+                  "meta": {"labels": list(verdicts)},
+                  **{lab: {"allowed_reasons": v.allowed_reasons} for lab, v in verdicts.items()}}
+        print("\n".join(verdict_lines(report)))
+    if not report["valid"]:
+        print("gpc_experiment: the run is INVALID: " + "; ".join(report["invalid_reasons"]), file=sys.stderr)
+        return EXIT_RUN_INVALID
+    return EXIT_OK
 
 
 def run_offline_mode(args: argparse.Namespace, config: Sequence[Path], modes: Sequence[str]) -> int:
     """``--offline``: the offline engine per mode (or the sweep), then the report."""
     from gpc_bringup import offline
 
-    args.out.mkdir(parents=True, exist_ok=True)
-    if args.sweep is not None:
-        rows = offline.run_sweep(config, args.sweep, args.out / "sweep.csv")
-        print(f"sweep: {len(rows)} runs -> {args.out / 'sweep.csv'}")
-        return EXIT_OK
-    runs, timing = [], {}
-    for mode in modes:
-        t0 = time.monotonic()
-        run = offline.run_offline(config, mode, duration_s=args.duration)
-        wall = time.monotonic() - t0
-        sim_s = float(run.t_s[-1] - run.t_s[0])
-        timing[mode] = {"layout": "offline", "wall_s": wall, "sim_time_s": sim_s, "rtf": sim_s / wall}
-        print(f"[{mode}] offline: {sim_s:.3f} s simulated in {wall:.2f} s (RTF {sim_s / wall:.2f})", file=sys.stderr)
-        runs.append(run)
-    if not args.no_report:
-        _report(runs, args.out, {"layout": "offline", "config": [str(c) for c in config], "timing": timing})
-    return EXIT_OK
+    try:
+        if args.sweep is not None:
+            rows = offline.run_sweep(config, args.sweep, args.out / "sweep.csv")
+            print(f"sweep: {len(rows)} runs -> {args.out / 'sweep.csv'}")
+            return EXIT_OK
+        runs, timing = [], {}
+        for mode in modes:
+            t0 = time.monotonic()
+            run = offline.run_offline(config, mode, duration_s=args.duration)
+            wall = time.monotonic() - t0
+            sim_s = float(run.t_s[-1] - run.t_s[0])
+            timing[mode] = {"layout": "offline", "wall_s": wall, "sim_time_s": sim_s, "rtf": sim_s / wall}
+            print(f"[{mode}] offline: {sim_s:.3f} s simulated in {wall:.2f} s (RTF {sim_s / wall:.2f})", file=sys.stderr)
+            runs.append(run)
+    except ValueError as exc:  # the offline engine refuses what the nodes would refuse at start-up
+        print(f"gpc_experiment: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    return _report(runs, args.out, {"layout": "offline", "config": [str(c) for c in config], "timing": timing},
+                   allow_short=args.allow_short, write=not args.no_report)
+
+
+def _unclosed_bags(out: Path, modes: Sequence[str]) -> list[Path]:
+    """Bag directories of ``modes`` in ``out`` that hold files but no ``metadata.yaml`` (not closed)."""
+    return [out / m / "bag" for m in modes
+            if (out / m / "bag").is_dir() and not (out / m / "bag" / "metadata.yaml").exists()
+            and any((out / m / "bag").glob("*.mcap"))]
+
+
+def _recovery_hint(out: Path, modes: Sequence[str]) -> None:
+    """Print, for each unclosed bag, why (a full disk, from the recorder's log) and the command that recovers it."""
+    for bag in _unclosed_bags(out, modes):
+        log = bag.parent / "logs" / "mcap_recorder.log"
+        try:
+            full = "disk full" in log.read_text(errors="replace")
+        except OSError:
+            full = False
+        why = "the recorder found the disk full; free space, then" if full else "the recorder did not close it;"
+        print(f"gpc_experiment: bag {bag} is unfinished ({why} recover it with: bag_reindex {shlex.quote(str(bag))})",
+              file=sys.stderr, flush=True)
 
 
 def run_live(args: argparse.Namespace, config_path: Sequence[Path], doc: dict[str, Any], modes: Sequence[str]) -> int:
@@ -655,6 +710,7 @@ def run_live(args: argparse.Namespace, config_path: Sequence[Path], doc: dict[st
                 results.append(run_one(ctx, mode))
         except RunFailed as exc:
             print(f"gpc_experiment: run failed: {exc}", file=sys.stderr, flush=True)
+            _recovery_hint(args.out, modes)
             print(f"gpc_experiment: what was recorded is kept in {args.out}", file=sys.stderr)
             return EXIT_RUN_FAILED
         except Interrupted as exc:
@@ -662,37 +718,50 @@ def run_live(args: argparse.Namespace, config_path: Sequence[Path], doc: dict[st
                   file=sys.stderr, flush=True)
             return EXIT_INTERRUPTED
     timing = {r.mode: asdict(r) for r in results}
-    (args.out / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
-    if args.no_report:
-        return EXIT_OK
     try:
+        (args.out / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
         runs = [run_data_from_bag(Path(r.bag_dir), label=r.mode) for r in results]
-        _report(runs, args.out, {"layout": "composed" if args.composed else "processes",
-                                 "config": [str(c) for c in config_path],
-                                 "stepping": "realtime" if args.realtime else "lockstep", "domain_id": domain,
-                                 "timing": timing})
+        return _report(runs, args.out, {"layout": "composed" if args.composed else "processes",
+                                        "config": [str(c) for c in config_path],
+                                        "stepping": "realtime" if args.realtime else "lockstep", "domain_id": domain,
+                                        "timing": timing}, allow_short=args.allow_short, write=not args.no_report)
     except (OSError, ValueError) as exc:
         print(f"gpc_experiment: the runs finished but the report failed: {exc}; bags kept in {args.out} "
               f"(retry with gpc_report)", file=sys.stderr, flush=True)
         return EXIT_RUN_FAILED
-    return EXIT_OK
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Console entry point of ``gpc_experiment``."""
+    """Console entry point of ``gpc_experiment``; the exit codes of :mod:`gpc_msgs_py.contract`."""
     parser = build_parser()
     args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    modes = list(MODES) if args.mode == "both" else [args.mode]
+    lock: OutputLock | None = None
     try:
         _validate(args)
         config = list(args.config) if args.config else [_default_config()]
         doc = load_config(config)
+        check_stack_config(doc)
+        check_duration(args.duration, doc)
+        check_output_dir(args.out)
+        lock = OutputLock(args.out)
+        lock.acquire()
     except (ExperimentConfigError, FileNotFoundError) as exc:
         print(f"gpc_experiment: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    modes = list(MODES) if args.mode == "both" else [args.mode]
-    if args.offline:
-        return run_offline_mode(args, config, modes)
-    return run_live(args, config, doc, modes)
+        return EXIT_CONFIG_ERROR
+    try:
+        moved = prepare_out(args.out, [] if args.offline else modes)
+        if moved is not None:
+            print(f"earlier outputs in {args.out} moved to {moved}", file=sys.stderr)
+        if args.offline:
+            return run_offline_mode(args, config, modes)
+        return run_live(args, config, doc, modes)
+    except OSError as exc:  # the launcher's own files (e.g. a full disk)
+        print(f"gpc_experiment: error: {exc}", file=sys.stderr, flush=True)
+        _recovery_hint(args.out, modes)
+        return EXIT_RUN_FAILED
+    finally:
+        lock.release()
 
 
 if __name__ == "__main__":

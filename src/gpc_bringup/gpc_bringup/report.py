@@ -5,9 +5,18 @@
 joint -> metric and ``"overall"`` -> metric, plus the reserved keys ``"paper"``, ``"meta"`` and
 ``"extra"``). NaN (e.g. solver statistics of a run without status) is written as ``null``.
 
-CLI: ``gpc_report BAG [BAG ...] -o DIR`` loads each bag with
-:func:`gpc_bringup.rundata.run_data_from_bag` and builds the report; a missing or unreadable bag
-exits with status 2 and a message naming it.
+Validity (:mod:`gpc_bringup.validity`): each run's entry carries ``"valid"`` (bool),
+``"invalid_reasons"`` and ``"allowed_reasons"`` (lists of strings) and ``"realtime"`` (the
+simulator's deadline misses, state-to-command latency, overruns, safety and saturation counters;
+``null`` where unknown); the top level carries ``"valid"`` and ``"invalid_reasons"`` over all runs
+(each reason prefixed with its run's label). ``report.md`` and :func:`summary_table` start with
+``INVALID`` and the reasons when a run is invalid.
+
+CLI: ``gpc_report BAG [BAG ...] -o DIR [--allow-short]`` loads each bag with
+:func:`gpc_bringup.rundata.run_data_from_bag` and builds the report. Exit codes
+(:mod:`gpc_msgs_py.contract`): 0 every run valid; 3 (``EXIT_RUN_INVALID``) the report was written
+but a run is invalid; 2 a usage error or a missing or unreadable bag (named); 1 the report could not
+be written (e.g. a full disk).
 """
 from __future__ import annotations
 
@@ -22,8 +31,10 @@ import numpy as np
 
 from gpc_bringup.metrics import DEFINITIONS, ForwardKinematics, compute_metrics
 from gpc_bringup.rundata import RunData, RunDataError, run_data_from_bag
+from gpc_bringup.validity import judge_runs, overall_reasons, realtime_summary
+from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_OK, EXIT_RUN_FAILED, EXIT_RUN_INVALID
 
-RESERVED_KEYS: Final[frozenset[str]] = frozenset({"paper", "meta", "extra"})
+RESERVED_KEYS: Final[frozenset[str]] = frozenset({"paper", "meta", "extra", "valid", "invalid_reasons"})
 
 _TABLE_II_INITIAL = [0.0000, -0.0872, 0.3490, -0.3490, -0.0872, 0.0000]
 _TABLE_II_DESIRED = [0.1745, 0.0000, 0.5235, -0.1745, 0.3490, 0.6981]
@@ -110,6 +121,7 @@ def _markdown(runs: Sequence[RunData], report: dict[str, Any], figures: dict[str
     joints = runs[0].joint_names
     labels = [r.label for r in runs]
     md: list[str] = ["# GPC of the PUMA 560: N-R against RLS — experiment report", ""]
+    md += verdict_lines(report, markdown=True) + [""]
     md.append(_table(
         ["run", "mode", "samples", "duration (s)", "dt (s)", "motion ends (s)"],
         [[r.label, r.mode, r.t_s.size, _fmt(report[r.label]["overall"]["duration_s"], ".3f"),
@@ -198,6 +210,27 @@ def _markdown(runs: Sequence[RunData], report: dict[str, Any], figures: dict[str
         md += [_table(["joint", "steps", "N-R it. mean", "it. max", "converged %", "fallbacks", "p50 (µs)",
                        "p90 (µs)", "p99 (µs)", "max (µs)", "total (ms)"], rows), ""]
 
+    md += ["## Real time and safety (the simulator's counters)", "",
+           "Deadline misses: steps whose command set was incomplete at their wall-clock deadline (real time); "
+           "late commands: commands applied later than the state they answer; latency: wall time from "
+           "publishing a state to the last command answering it. – = not reported (offline run, or "
+           "/diagnostics not recorded).", ""]
+    rows = []
+    for r in runs:
+        rt = report[r.label]["realtime"]
+        lat = rt["latency_us"]
+        known = [v for v in rt["saturation"].values() if v is not None]
+        safety = "–" if rt["safety"]["tripped"] is None else (
+            f"stopped at {_fmt(rt['safety']['t_s'], '.3f')} s: {rt['safety']['reason']}" if rt["safety"]["tripped"]
+            else "not tripped")
+        rows.append([r.label, rt["stepping"] or "–", _fmt(rt["steps"], ".0f"), _fmt(rt["deadline_misses"], ".0f"),
+                     _fmt(rt["late_commands"], ".0f"), _fmt(lat["p50"], ".0f"), _fmt(lat["p99"], ".0f"),
+                     _fmt(lat["max"], ".0f"), _fmt(rt["overruns"], ".0f"), _fmt(sum(known) if known else None, ".0f"),
+                     safety, "valid" if report[r.label]["valid"] else "INVALID"])
+    md += [_table(["run", "stepping", "steps", "deadline misses", "late commands", "latency p50 (µs)",
+                   "latency p99 (µs)", "latency max (µs)", "overruns", "saturated commands", "safety", "verdict"],
+                  rows), ""]
+
     md += ["## Figures", ""]
     for name, path in figures.items():
         md += [f"![{name}]({Path(path).relative_to(out).as_posix()})", ""]
@@ -210,6 +243,7 @@ def _markdown(runs: Sequence[RunData], report: dict[str, Any], figures: dict[str
 def build_report(
     runs: Sequence[RunData], out_dir: str | Path, *, extra: dict | None = None,
     fk: ForwardKinematics | None = None, robot_file: str | Path | None = None, figures: bool = True,
+    allow_short: bool = False,
 ) -> dict:
     """Compute every metric of ``runs``, write ``report.md``, ``report.json`` and the figures.
 
@@ -228,6 +262,9 @@ def build_report(
         Robot YAML for the default ``fk``.
     figures : bool
         Write the figures (default True).
+    allow_short : bool
+        A run that ended before the motion ended stays valid (``--allow-short``); the reason is
+        kept under ``"allowed_reasons"``.
 
     Returns
     -------
@@ -241,9 +278,15 @@ def build_report(
         from gpc_bringup.metrics import robot_forward_kinematics
 
         fk = robot_forward_kinematics(robot_file)
-    report: dict[str, Any] = {}
+    verdicts = judge_runs(runs, allow_short=allow_short)
+    report: dict[str, Any] = {"valid": all(v.valid for v in verdicts.values()),
+                              "invalid_reasons": overall_reasons(verdicts)}
     for r in runs:
-        report[r.label] = compute_metrics(r, fk)
+        v = verdicts[r.label]
+        metrics = compute_metrics(r, fk)
+        report[r.label] = {"label": metrics.pop("label"), "mode": metrics.pop("mode"), "valid": v.valid,
+                           "invalid_reasons": list(v.invalid_reasons), "allowed_reasons": list(v.allowed_reasons),
+                           "realtime": realtime_summary(r), **metrics}
     fig_paths: dict[str, Path] = {}
     if figures:
         from gpc_bringup.figures import make_figures
@@ -264,8 +307,29 @@ def build_report(
     return report
 
 
+def verdict_lines(report: dict, *, markdown: bool = False) -> list[str]:
+    """``INVALID`` and the reasons (one line each) when a run of ``report`` is invalid, else one "valid" line."""
+    labels = report.get("meta", {}).get("labels") or [k for k in report if k not in RESERVED_KEYS]
+    allowed = [f"{lab}: {a}" for lab in labels for a in report[lab].get("allowed_reasons", [])]
+    bullet = "- " if markdown else "  - "
+    if report.get("valid", True):
+        lines = ["**Every run is valid.**" if markdown else "every run is valid"]
+    else:
+        lines = ["**INVALID** — the results below do not meet the run's contract:" if markdown
+                 else "INVALID: the results below do not meet the run's contract:"]
+        lines += [bullet + reason for reason in report.get("invalid_reasons", [])]
+    if allowed:
+        lines.append("Permitted by --allow-short:" if markdown else "permitted by --allow-short:")
+        lines += [bullet + reason for reason in allowed]
+    return lines
+
+
 def summary_table(report: dict) -> str:
-    """A compact terminal table of the headline numbers of every run in ``report`` (and the paper's)."""
+    """A compact terminal table of the headline numbers of every run in ``report`` (and the paper's).
+
+    It starts with :func:`verdict_lines` and shows each run's deadline misses and p99
+    state-to-command latency (– when unknown).
+    """
     labels = report.get("meta", {}).get("labels") or [k for k in report if k not in RESERVED_KEYS]
     cols = [("max|final err| rad", "final_error_max_abs_rad", ".2e"),
             ("max TabIII rad2/s2", "vel_err_sq_mean_max_rad2_s2", ".3e"),
@@ -275,22 +339,25 @@ def summary_table(report: dict) -> str:
             ("NR it mean", "iterations_mean", ".2f"),
             ("conv %", "converged_pct", ".1f"),
             ("p99 us", "solve_time_p99_us", ".1f")]
-    header = ["run"] + [c[0] for c in cols]
+    header = ["run"] + [c[0] for c in cols] + ["misses", "lat p99 us", "verdict"]
     rows = []
     for lab in labels:
         o = report[lab]["overall"]
-        rows.append([f"{lab} ({report[lab]['mode']})"] + [_fmt(o.get(key), spec) for _, key, spec in cols])
+        rt = report[lab].get("realtime") or {}
+        rows.append([f"{lab} ({report[lab]['mode']})"] + [_fmt(o.get(key), spec) for _, key, spec in cols]
+                    + [_fmt(rt.get("deadline_misses"), ".0f"), _fmt((rt.get("latency_us") or {}).get("p99"), ".0f"),
+                       "valid" if report[lab].get("valid", True) else "INVALID"])
     paper = report.get("paper", PAPER)
     for mode in ("nr", "rls"):
         t2 = paper["table_ii"][mode]["final_error_rad"]
         rows.append([f"paper {mode}", _fmt(max(abs(v) for v in t2), ".2e"),
                      _fmt(max(paper["table_iii"][mode]), ".3e"), _fmt(paper["table_iv"][mode]["ee_error_mm"], ".4f"),
-                     "–", _fmt(paper["table_iv"][mode]["processing_time_ms"], ".1f"), "–", "–", "–"])
+                     "–", _fmt(paper["table_iv"][mode]["processing_time_ms"], ".1f"), "–", "–", "–", "–", "–", ""])
     widths = [max(len(str(r[i])) for r in [header] + rows) for i in range(len(header))]
     lines = ["  ".join(str(c).rjust(w) if i else str(c).ljust(w) for i, (c, w) in enumerate(zip(row, widths)))
              for row in [header] + rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
+    return "\n".join(verdict_lines(report) + lines)
 
 
 def _unique_label(label: str, taken: set[str]) -> str:
@@ -311,6 +378,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--label", action="append", default=None,
                         help="label of each bag's run, in order (default: its mode)")
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
+    parser.add_argument("--allow-short", action="store_true",
+                        help="a run that ended before the motion ended is still valid (nothing else is permitted)")
     args = parser.parse_args(argv)
     if args.label is not None and len(args.label) != len(args.bags):
         parser.error(f"{len(args.label)} --label given for {len(args.bags)} bags")
@@ -321,20 +390,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             run = run_data_from_bag(bag, robot_file=args.robot_file)
         except (RunDataError, OSError, ValueError) as exc:
             print(f"gpc_report: cannot load bag {bag!r}: {exc}", file=sys.stderr)
-            return 2
+            return EXIT_CONFIG_ERROR
         wanted = args.label[i] if args.label else run.label
         run.label = _unique_label(wanted, taken)
         taken.add(run.label)
         runs.append(run)
     try:
         report = build_report(runs, args.out_dir, robot_file=args.robot_file, figures=not args.no_figures,
-                              extra={"bags": [str(Path(b).resolve()) for b in args.bags]})
-    except (ValueError, OSError) as exc:
+                              extra={"bags": [str(Path(b).resolve()) for b in args.bags]}, allow_short=args.allow_short)
+    except ValueError as exc:
         print(f"gpc_report: cannot build the report in {args.out_dir!r}: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_CONFIG_ERROR
+    except OSError as exc:
+        print(f"gpc_report: cannot write the report in {args.out_dir!r}: {(exc.strerror or str(exc)).lower()}",
+              file=sys.stderr)
+        return EXIT_RUN_FAILED
     print(summary_table(report))
     print(f"report written to {Path(args.out_dir) / 'report.md'}")
-    return 0
+    return EXIT_OK if report["valid"] else EXIT_RUN_INVALID
 
 
 if __name__ == "__main__":

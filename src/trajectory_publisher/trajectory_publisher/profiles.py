@@ -547,33 +547,17 @@ PAPER_INITIAL_RAD = (0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0)
 PAPER_DESIRED_RAD = (0.1745, 0.0, 0.5235, -0.1745, 0.3490, 0.6981)
 """Table II of the seed paper: desired joint angles, rad."""
 
-PARAMETER_DEFAULTS: dict[str, Any] = {
-    "profile": "quintic",
-    "start_positions": list(PAPER_INITIAL_RAD),
-    "goal_positions": list(PAPER_DESIRED_RAD),
-    "move_time": 2.0,
-    "start_time": 0.0,
-    "waypoints_file": "",
-    "trapezoid.max_velocity": [1.0],
-    "trapezoid.max_acceleration": [2.0],
-    "sinusoid.amplitude": [0.1],
-    "sinusoid.frequency": 0.5,
-    "sinusoid.phase": 0.0,
-    "sinusoid.offset": None,
-    "sinusoid.knots_per_period": DEFAULT_KNOTS_PER_PERIOD,
-    "step.delay": 0.0,
-}
-"""The planning parameters of the ``trajectory_publisher`` node and their defaults (``None``: unset)."""
-
-
 def plan_request_from_parameters(values: Mapping[str, Any]) -> PlanRequest:
-    """The :class:`PlanRequest` for the node parameters ``values``; missing keys take :data:`PARAMETER_DEFAULTS`.
+    """The :class:`PlanRequest` for the node parameters ``values``; missing (``None``) ones take their defaults.
 
-    The node and the offline engine both call this, so they plan the same trajectory from one file.
+    The defaults are those of :data:`trajectory_publisher.parameters.PARAMETERS`. The node and the
+    offline engine both call this, so they plan the same trajectory from one file.
     """
+    from trajectory_publisher.parameters import PARAMETERS  # it imports this module's constants
+
     def v(name: str) -> Any:
         value = values.get(name)
-        return PARAMETER_DEFAULTS[name] if value is None else value
+        return PARAMETERS[name].default if value is None else value
 
     offset = v("sinusoid.offset")
     try:
@@ -589,7 +573,7 @@ def plan_request_from_parameters(values: Mapping[str, Any]) -> PlanRequest:
             sinusoid_amplitude=list(v("sinusoid.amplitude")),
             sinusoid_frequency_hz=float(v("sinusoid.frequency")),
             sinusoid_phase_rad=float(v("sinusoid.phase")),
-            sinusoid_offset=[] if offset is None else list(offset),
+            sinusoid_offset=list(offset),
             sinusoid_knots_per_period=int(v("sinusoid.knots_per_period")),
             step_delay_s=float(v("step.delay")),
         )
@@ -710,6 +694,6 @@ class TrajectoryPlanner:
 __all__ = [
     "PROFILES", "ProfileError", "Profile", "QuinticProfile", "CubicProfile", "TrapezoidProfile", "SplineProfile",
     "SinusoidProfile", "StepProfile", "profiles_to_trajectory", "profiles_to_msg", "JointLimits",
-    "load_joint_limits", "load_waypoints", "PlanRequest", "TrajectoryPlanner", "PARAMETER_DEFAULTS",
+    "load_joint_limits", "load_waypoints", "PlanRequest", "TrajectoryPlanner",
     "PAPER_INITIAL_RAD", "PAPER_DESIRED_RAD", "plan_request_from_parameters",
 ]

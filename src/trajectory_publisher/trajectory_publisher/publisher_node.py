@@ -16,7 +16,7 @@ Thin wiring around :class:`trajectory_publisher.profiles.TrajectoryPlanner`:
   sample the trajectory themselves.
 
 The node runs on simulation time: ``main()`` defaults ``use_sim_time`` to true (a ``-p`` or params
-file can still set it).
+file can still set it). Parameters: :data:`trajectory_publisher.parameters.PARAMETERS`.
 """
 from __future__ import annotations
 
@@ -33,17 +33,17 @@ from trajectory_msgs.msg import JointTrajectory
 
 from gpc_msgs_py.contract import JOINT_NAMES, REFERENCE_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC
 from gpc_msgs_py.messages import make_joint_state
-from gpc_msgs_py.node_runtime import ConfigError, descriptor, run_node
+from gpc_msgs_py.node_runtime import ConfigError, check_overrides, declare_parameters, run_node
 from gpc_msgs_py.qos import LATCHED_QOS, STATE_QOS
 from gpc_msgs_py.trajectory import NS_PER_S, ReferenceTrajectory, TrajectoryError
+from trajectory_publisher.parameters import PARAMETERS, PLAN_PARAMETERS
 from trajectory_publisher.profiles import (
-    MAX_MOVE_TIME_S, PAPER_DESIRED_RAD, PAPER_INITIAL_RAD, PARAMETER_DEFAULTS, PROFILES, PlanRequest,
-    TrajectoryPlanner, load_joint_limits, plan_request_from_parameters,
+    MAX_MOVE_TIME_S, PAPER_DESIRED_RAD, PAPER_INITIAL_RAD, PlanRequest, TrajectoryPlanner, load_joint_limits,
+    plan_request_from_parameters,
 )
 
 _REPLAN_KEYS = frozenset({"goal_positions", "move_time", "replan_time"})
-_PLAN_KEYS = frozenset(PARAMETER_DEFAULTS)
-_MAX_STREAM_RATE_HZ = 10_000.0
+_PLAN_KEYS = frozenset(PLAN_PARAMETERS)
 
 
 class TrajectoryPublisherNode(Node):
@@ -51,27 +51,8 @@ class TrajectoryPublisherNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("trajectory_publisher", **kwargs)
-        d = descriptor
-        P = PARAMETER_DEFAULTS
-        self.declare_parameter("joints", list(JOINT_NAMES), d("joints of the trajectory, in column order", read_only=True))
-        self.declare_parameter("robot_file", "", d("robot YAML with robot.limits ('' = puma_sim config/puma560.yaml)", read_only=True))
-        self.declare_parameter("profile", P["profile"], d("reference shape", constraints=f"one of {list(PROFILES)}"))
-        self.declare_parameter("start_positions", P["start_positions"], d("start positions, rad, one per joint"))
-        self.declare_parameter("goal_positions", P["goal_positions"],
-                               d("goal positions, rad, one per joint; setting it at run time replans continuously"))
-        self.declare_parameter("move_time", P["move_time"], d("duration of the move, s (sinusoid: its duration)", float_range=(1e-3, MAX_MOVE_TIME_S)))
-        self.declare_parameter("start_time", P["start_time"], d("absolute sim time of the trajectory start, s", float_range=(0.0, MAX_MOVE_TIME_S)))
-        self.declare_parameter("replan_time", -1.0, d("if >= 0: sim time, s, at which replans start (set it before or atomically with goal_positions); < 0 = now"))
-        self.declare_parameter("waypoints_file", P["waypoints_file"], d("waypoints YAML for profile 'spline' (see config/waypoints_example.yaml)"))
-        self.declare_parameter("trapezoid.max_velocity", P["trapezoid.max_velocity"], d("cruise speed limit, rad/s (one value or one per joint)"))
-        self.declare_parameter("trapezoid.max_acceleration", P["trapezoid.max_acceleration"], d("blend acceleration, rad/s^2 (one value or one per joint)"))
-        self.declare_parameter("sinusoid.amplitude", P["sinusoid.amplitude"], d("amplitude, rad (one value or one per joint)"))
-        self.declare_parameter("sinusoid.frequency", P["sinusoid.frequency"], d("frequency, Hz", float_range=(1e-6, 1000.0)))
-        self.declare_parameter("sinusoid.phase", P["sinusoid.phase"], d("phase, rad"))
-        self.declare_parameter("sinusoid.offset", Parameter.Type.DOUBLE_ARRAY, d("centre, rad, one per joint (unset/empty = start_positions)"))
-        self.declare_parameter("sinusoid.knots_per_period", P["sinusoid.knots_per_period"], d("knots per period (accuracy)", int_range=(8, 100_000)))
-        self.declare_parameter("step.delay", P["step.delay"], d("time of the step after start_time, s", float_range=(0.0, MAX_MOVE_TIME_S)))
-        self.declare_parameter("stream_rate", 0.0, d("rate of /reference_states in Hz of sim time (0 = off)", float_range=(0.0, _MAX_STREAM_RATE_HZ)))
+        declare_parameters(self, PARAMETERS)
+        check_overrides(self)
 
         joints = [str(j) for j in self.get_parameter("joints").value]
         robot_file = str(self.get_parameter("robot_file").value)
@@ -104,7 +85,7 @@ class TrajectoryPublisherNode(Node):
             return None
 
     def _request(self, overrides: dict[str, Any]) -> PlanRequest:
-        return plan_request_from_parameters({name: self._value(overrides, name) for name in PARAMETER_DEFAULTS})
+        return plan_request_from_parameters({name: self._value(overrides, name) for name in PLAN_PARAMETERS})
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         overrides = {p.name: p.value for p in params}
