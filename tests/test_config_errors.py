@@ -5,8 +5,8 @@ a params file with a YAML syntax error, a value of the wrong type, a value out o
 mode/profile, and a bad ``-p``. It must exit with code 2 (``gpc_msgs_py.node_runtime.EXIT_CONFIG_ERROR``),
 print exactly one ``configuration error`` line naming the key (and value), print no traceback, and
 never half-start: while it runs, the test process watches the graph and no publisher of any of the
-stack's topics appears. ``gpc_experiment`` given a config whose node block is bad exits non-zero and
-names the node, the key and the value.
+stack's topics appears. ``gpc_experiment`` given a config whose node block is bad refuses it in one line that
+names the node, the key and the value, and exits 2 before any node starts (the launcher checks it itself).
 """
 from __future__ import annotations
 
@@ -131,10 +131,10 @@ def _experiment_config(tmp_path: Path, block: str, line: str) -> Path:
 @pytest.mark.parametrize(
     ("block", "line", "match"),
     [
-        ("puma_sim", "dt: fast", r"/puma_sim.*parameter 'dt' to 'fast'"),
-        ("puma_sim", "payload_mass: -2.0", r"/puma_sim.*payload_mass.*-2"),
+        ("puma_sim", "dt: fast", r"/puma_sim: dt='fast' must be a double"),
+        ("puma_sim", "payload_mass: -2.0", r"/puma_sim: payload_mass=-2\.0 must be in \[0, 50\]"),
         ("/gpc/joint3", "u_init: 500.0", r"/gpc/joint3.*u_init=500 must be in \[u_min=-89\.4, u_max=89\.4\]"),
-        ("trajectory_publisher", "move_time: -1.0", r"/trajectory_publisher.*move_time out of range"),
+        ("trajectory_publisher", "move_time: -1.0", r"/trajectory_publisher: move_time=-1\.0 must be in \[0\.001, 1e\+06\]"),
     ],
 )
 def test_experiment_with_bad_node_block_fails_naming_node_and_key(tmp_path: Path, block: str, line: str, match: str) -> None:
@@ -144,7 +144,7 @@ def test_experiment_with_bad_node_block_fails_naming_node_and_key(tmp_path: Path
     res = subprocess.run([str(exe), "--config", str(config), "--mode", "nr", "--duration", "0.1", "--out", str(out)],
                          capture_output=True, text=True, timeout=120)
     text = res.stdout + res.stderr
-    assert res.returncode != 0, text
+    assert res.returncode == EXIT_CONFIG_ERROR, text  # refused by the launcher itself, before any node starts
     assert re.search(match, text, re.DOTALL), text
     assert "Traceback" not in text, text
-    assert not (out / "report.json").exists()
+    assert not (out / "nr").exists() and not (out / "report.json").exists()
