@@ -19,6 +19,7 @@ from gpc_bringup.param_client import (
     normalize_node_name,
     parse_value,
     to_python,
+    value_not_option,
 )
 from gpc_msgs_py.executables import resolve_executable
 from rostest_utils import ros_env, wait_until
@@ -96,6 +97,14 @@ def run_cli(exe: Path, domain: int, tmp_path: Path, *args: str) -> subprocess.Co
         ("3", T.PARAMETER_INTEGER, 3),
         ("-0.5", T.PARAMETER_DOUBLE, -0.5),
         ("1e-3", T.PARAMETER_DOUBLE, 1e-3),
+        ("-1e-8", T.PARAMETER_DOUBLE, -1e-8),
+        ("1E5", T.PARAMETER_DOUBLE, 1e5),
+        ("1.", T.PARAMETER_DOUBLE, 1.0),
+        ("[1e-8]", T.PARAMETER_DOUBLE_ARRAY, [1e-8]),
+        ("[-1e-8, 2]", T.PARAMETER_DOUBLE_ARRAY, [-1e-8, 2.0]),
+        (".inf", T.PARAMETER_DOUBLE, float("inf")),
+        ("1e", T.PARAMETER_STRING, "1e"),
+        ("1_000", T.PARAMETER_INTEGER, 1000),
         ("[1, 2]", T.PARAMETER_INTEGER_ARRAY, [1, 2]),
         ("[1, 2.5]", T.PARAMETER_DOUBLE_ARRAY, [1.0, 2.5]),
         ("[true, false]", T.PARAMETER_BOOL_ARRAY, [True, False]),
@@ -110,6 +119,18 @@ def test_parse_value_like_ros2_param(text: str, type_: int, value: object) -> No
     pv = parse_value(text)
     assert pv.type == type_
     assert to_python(pv) == value
+
+
+@pytest.mark.parametrize(("argv", "expected"), [
+    (["set", "/n", "lambda", "-1e-8"], ["set", "/n", "lambda", "--", "-1e-8"]),
+    (["--timeout", "3", "set", "/n", "u_min", "-89.4"], ["--timeout", "3", "set", "/n", "u_min", "--", "-89.4"]),
+    (["set", "/n", "lambda", "--", "-1e-8"], ["set", "/n", "lambda", "--", "-1e-8"]),
+    (["set", "/n", "lambda", "1e-8"], ["set", "/n", "lambda", "1e-8"]),
+    (["get", "/n", "-x"], ["get", "/n", "-x"]),
+    (["set", "/n", "lambda", "-h"], ["set", "/n", "lambda", "-h"]),
+])
+def test_a_negative_value_is_a_value_not_an_option(argv: list[str], expected: list[str]) -> None:
+    assert value_not_option(argv) == expected
 
 
 def test_coerce_int_to_double_only_for_double_params() -> None:
@@ -176,6 +197,16 @@ def test_cli_against_real_node(client: ParamClient, gpc_param_exe: Path, ros_dom
     r = run_cli(gpc_param_exe, ros_domain, tmp_path, "set", "/param_target", "mode", "bogus")
     assert r.returncode == EXIT_REJECTED
     assert "Setting parameter failed: mode='bogus' must be nr or rls" in r.stdout
+
+    for text, shown in (("[1e-8, 2.5e-3]", "Double values are: [1e-08, 0.0025]"), ("-1e-8", None)):
+        name = "weights" if text.startswith("[") else "gain"
+        r = run_cli(gpc_param_exe, ros_domain, tmp_path, "set", "/param_target", name, text)
+        if shown is None:  # a negative value reaches the node (out of its range), it is not taken for an option
+            assert r.returncode == EXIT_REJECTED and "Setting parameter failed" in r.stdout, r.stdout + r.stderr
+            continue
+        assert r.returncode == 0, r.stdout + r.stderr
+        r = run_cli(gpc_param_exe, ros_domain, tmp_path, "get", "/param_target", name)
+        assert r.stdout.strip() == shown
 
     r = run_cli(gpc_param_exe, ros_domain, tmp_path, "list", "/param_target")
     assert r.returncode == 0, r.stderr

@@ -4,15 +4,18 @@ ros2cli is not installable from the PyPI wheels, so this tool calls the standard
 services every rclpy/rclcpp node offers: ``/<node>/get_parameters``, ``/<node>/set_parameters`` and
 ``/<node>/list_parameters``. Usage::
 
-    gpc_param set /gpc_joint2 mode rls
-    gpc_param get /gpc_joint2 mode
-    gpc_param list /gpc_joint2
+    gpc_param set /gpc/joint2 mode rls
+    gpc_param set /gpc/joint2 lambda -1e-8      # a double (YAML 1.2), a value (not an option)
+    gpc_param get /gpc/joint2 mode
+    gpc_param list /gpc/joint2
 
 Values are parsed like ``ros2 param set`` does: the text is read as a YAML scalar or flow list and
 becomes a bool, integer, double, string or a homogeneous array of those; anything else stays a
-string. Two conveniences over ``ros2 param``: a list mixing integers and doubles is a double array,
+string. Numbers follow YAML 1.2, so ``1e-8`` and ``[1e-8]`` are doubles (YAML 1.1 would read them as
+strings), and a value starting with ``-`` (``-1e-8``, ``-0.5``) is a value, not an option, without
+``--``. Two conveniences over ``ros2 param``: a list mixing integers and doubles is a double array,
 and an integer given for a parameter that currently holds a double (or double array) is sent as a
-double, so ``gpc_param set /gpc_joint1 lambda 1`` works.
+double, so ``gpc_param set /gpc/joint1 lambda 1`` works.
 
 Exit codes: 0 success, 1 the node rejected the change (its reason is printed) or the parameter is not
 set, 2 usage error or the node does not answer within ``--timeout``.
@@ -76,7 +79,17 @@ _ARRAY_TYPES = frozenset({
 })
 
 
-_EXPONENT_FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+class _ValueLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2 floats: ``1e-8``, ``-1E5`` and ``1.`` are numbers."""
+
+
+_ValueLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?(?:[eE][-+]?[0-9]+)?
+                |[-+]?\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                |[-+]?\.(?:inf|Inf|INF)
+                |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
 
 
 class ParamClientError(RuntimeError):
@@ -107,12 +120,12 @@ def parse_value(text: str) -> ParameterValue:
     """Parse command-line text into a ``ParameterValue`` the way ``ros2 param set`` does.
 
     ``true``/``false`` -> bool, ``3`` -> integer, ``0.5``/``1e-3`` -> double, ``[1, 2]`` -> integer
-    array, ``[1, 2.5]`` -> double array, ``[a, b]`` -> string array, anything else -> string.
-    ``1e-3`` is a double too (plain YAML 1.1 would keep it a string). ``.nan``/``.inf`` parse as
-    doubles (YAML spelling); ``nan`` stays a string.
+    array, ``[1, 2.5]``/``[1e-8]`` -> double array, ``[a, b]`` -> string array, anything else ->
+    string. Exponents without a dot are doubles (YAML 1.2; plain YAML 1.1 would keep ``1e-3`` a
+    string). ``.nan``/``.inf`` parse as doubles (YAML spelling); ``nan`` stays a string.
     """
     try:
-        data: Any = yaml.safe_load(text)
+        data: Any = yaml.load(text, Loader=_ValueLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError:
         data = text
     value = ParameterValue()
@@ -134,9 +147,6 @@ def parse_value(text: str) -> ParameterValue:
             value.type, value.string_array_value = ParameterType.PARAMETER_STRING_ARRAY, data
         else:
             value.type, value.string_value = ParameterType.PARAMETER_STRING, text
-    elif isinstance(data, str) and _EXPONENT_FLOAT.fullmatch(data.strip()):
-        # YAML 1.1 reads "1e-3" (no dot) as a string; nobody means that for a parameter.
-        value.type, value.double_value = ParameterType.PARAMETER_DOUBLE, float(data)
     elif isinstance(data, str):
         value.type, value.string_value = ParameterType.PARAMETER_STRING, data
     else:
@@ -215,7 +225,7 @@ class ParamClient:
     node : rclpy.node.Node
         The node that owns the service clients (it is spun while waiting).
     target : str
-        The node whose parameters are read or changed, e.g. ``/gpc_joint2``.
+        The node whose parameters are read or changed, e.g. ``/gpc/joint2``.
     timeout_s : float
         How long to wait for a service to appear and for each answer.
     """
@@ -358,10 +368,29 @@ def run(args: argparse.Namespace) -> int:
         context.try_shutdown()
 
 
+def value_not_option(argv: Sequence[str]) -> list[str]:
+    """``argv`` with ``--`` inserted before the value of ``set`` when it starts with ``-``.
+
+    argparse takes ``-1e-8`` (unlike ``-1``) for an option; ``ros2 param set … lambda -1e-8`` takes it
+    for the value, and so does ``gpc_param``.
+    """
+    args = list(argv)
+    if "--" in args:
+        return args
+    i = 0
+    while i < len(args) and args[i].startswith("-"):
+        i += 2 if args[i] == "--timeout" else 1
+    value = i + 3
+    if i < len(args) and args[i] == "set" and value < len(args) and args[value].startswith("-") \
+            and args[value] not in ("-h", "--help"):
+        args.insert(value, "--")
+    return args
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point of ``gpc_param``."""
     parser = build_parser()
-    args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    args = parser.parse_args(value_not_option(sys.argv[1:] if argv is None else argv))
     return run(args)
 
 
