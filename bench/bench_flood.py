@@ -182,7 +182,7 @@ def run_stack(out: Path, domain: int, *, mode: str = "nr", duration_s: float = 1
     log_dir = out.parent
     launcher_log = log_dir / f"{out.name}-launcher.log"
     exe = resolve_executable("gpc_bringup", "gpc_experiment")
-    argv = [str(exe), "--mode", mode, "--duration", str(duration_s), "--out", str(out), "--domain-id", str(domain),
+    argv = [str(exe), "--mode", mode, "--duration", str(duration_s), "--allow-short", "--out", str(out), "--domain-id", str(domain),
             "--no-report", *extra_args]
     rogue_proc = None
     rogue_out = log_dir / f"{out.name}-rogue.json"

@@ -132,7 +132,7 @@ def soak_lockstep(mode: str, seconds: float, out: Path) -> dict[str, Any]:
     exe = resolve_executable("gpc_bringup", "gpc_experiment")
     log = out.parent / f"{out.name}-launcher.log"
     with open(log, "wb") as fh:
-        proc = subprocess.Popen([str(exe), "--mode", mode, "--duration", str(seconds), "--out", str(out), "--no-report"],
+        proc = subprocess.Popen([str(exe), "--mode", mode, "--duration", str(seconds), "--allow-short", "--out", str(out), "--no-report"],
                                 stdout=fh, stderr=subprocess.STDOUT)
     series: dict[str, list[tuple[float, int]]] = {}
     t0 = time.monotonic()

@@ -22,7 +22,7 @@ from gpc_msgs_py.executables import resolve_executable, share_file
 
 
 def live(exe: Path, out: Path, mode: str, duration: float, config: Path, composed: bool) -> dict:
-    args = [str(exe), "--mode", mode, "--duration", str(duration), "--config", str(config), "--out", str(out),
+    args = [str(exe), "--mode", mode, "--duration", str(duration), "--allow-short", "--config", str(config), "--out", str(out),
             "--no-report"] + (["--composed"] if composed else [])
     t0 = time.monotonic()
     r = subprocess.run(args, capture_output=True, text=True)

@@ -80,7 +80,7 @@ def test_rogue_messages_are_rejected_and_leave_no_trace(tmp_path: Path, monkeypa
     out = tmp_path / "exp"
     with reserve_domain() as domain:
         launcher = subprocess.Popen(
-            [str(resolve_executable("gpc_bringup", "gpc_experiment")), "--mode", "nr", "--duration", str(DURATION_S),
+            [str(resolve_executable("gpc_bringup", "gpc_experiment")), "--mode", "nr", "--duration", str(DURATION_S), "--allow-short",
              "--domain-id", str(domain), "--out", str(out)],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         ctx = Context()

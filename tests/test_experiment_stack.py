@@ -36,7 +36,7 @@ def launch(exe: Path, out: Path, *args: str) -> tuple[subprocess.Popen[bytes], P
     out.mkdir(parents=True, exist_ok=True)
     log = out.parent / f"{out.name}-launcher.log"
     fh = open(log, "wb")
-    proc = subprocess.Popen([str(exe), "--out", str(out), *args], stdout=fh, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen([str(exe), "--out", str(out), "--allow-short", *args], stdout=fh, stderr=subprocess.STDOUT)
     fh.close()
     return proc, log
 

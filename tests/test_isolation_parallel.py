@@ -76,7 +76,7 @@ def test_two_launchers_at_once_do_not_cross_talk(tmp_path: Path) -> None:
         out = tmp_path / name
         log = tmp_path / f"{name}.log"
         with open(log, "wb") as fh:
-            proc = subprocess.Popen([str(exe), "--mode", "nr", "--duration", str(DURATION_S), "--out", str(out),
+            proc = subprocess.Popen([str(exe), "--mode", "nr", "--duration", str(DURATION_S), "--allow-short", "--out", str(out),
                                      "--no-report"], stdout=fh, stderr=subprocess.STDOUT)
         runs.append((out, log, proc))
     try:

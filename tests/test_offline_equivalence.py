@@ -27,7 +27,7 @@ TOLERANCE_RAD = 1e-9
 def live_runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("equivalence") / "exp"
     exe = resolve_executable("gpc_bringup", "gpc_experiment")
-    proc = subprocess.run([str(exe), "--mode", "both", "--duration", str(DURATION_S), "--out", str(out)],
+    proc = subprocess.run([str(exe), "--mode", "both", "--duration", str(DURATION_S), "--allow-short", "--out", str(out)],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
     return out

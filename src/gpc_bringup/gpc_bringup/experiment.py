@@ -661,6 +661,11 @@ def run_offline_mode(args: argparse.Namespace, config: Sequence[Path], modes: Se
                    allow_short=args.allow_short, write=not args.no_report)
 
 
+FULL_DISK_BYTES = 1 << 20
+"""Less free space than this under an unclosed bag is reported as a full disk (the recorder's own
+"disk full" line cannot reach a log on that disk)."""
+
+
 def _unclosed_bags(out: Path, modes: Sequence[str]) -> list[Path]:
     """Bag directories of ``modes`` in ``out`` that hold files but no ``metadata.yaml`` (not closed)."""
     return [out / m / "bag" for m in modes
@@ -676,7 +681,12 @@ def _recovery_hint(out: Path, modes: Sequence[str]) -> None:
             full = "disk full" in log.read_text(errors="replace")
         except OSError:
             full = False
-        why = "the recorder found the disk full; free space, then" if full else "the recorder did not close it;"
+        try:
+            st = os.statvfs(bag)
+            full = full or st.f_bavail * st.f_frsize < FULL_DISK_BYTES
+        except OSError:
+            pass
+        why = "the disk is full; free space, then" if full else "the recorder did not close it;"
         print(f"gpc_experiment: bag {bag} is unfinished ({why} recover it with: bag_reindex {shlex.quote(str(bag))})",
               file=sys.stderr, flush=True)
 
