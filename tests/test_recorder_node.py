@@ -230,3 +230,32 @@ def test_full_disk_stops_writing_keeps_draining_and_exits_1(harness: Harness, st
             n = reader.topics[JOINT_STATES_TOPIC].count
             assert reader.recovered
         assert 20 <= n <= written
+
+
+def test_parameter_table_is_what_the_node_declares(rclpy_context: Any, tmp_path: Path) -> None:
+    from rclpy.parameter import Parameter
+
+    from gpc_bringup.recorder_node import McapRecorderNode
+    from gpc_bringup.recorder_parameters import PARAMETERS
+
+    node = McapRecorderNode(context=rclpy_context, parameter_overrides=[
+        Parameter("output", Parameter.Type.STRING, str(tmp_path / "bag"))])
+    try:
+        declared = set(node.list_parameters([], 0).names) - {"use_sim_time", "start_type_description_service"}
+        assert declared == set(PARAMETERS)
+        for name, spec in PARAMETERS.items():
+            if name != "output":
+                assert node.get_parameter(name).value == spec.default, name
+    finally:
+        node.close()
+        node.destroy_node()
+
+
+def test_undeclared_override_is_refused_in_one_line(start_node: Callable, tmp_path: Path) -> None:
+    rec = start_recorder(start_node, tmp_path / "bag", "compresion:=lz4")
+    rec.proc.wait(30)
+    assert rec.proc.returncode == 2, rec.output
+    lines = [ln for ln in rec.output.splitlines() if "configuration error" in ln]
+    assert len(lines) == 1 and lines[0].endswith(
+        "compresion: no such parameter of /mcap_recorder; did you mean compression?"), rec.output
+    assert not (tmp_path / "bag").exists()
