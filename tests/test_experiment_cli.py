@@ -85,8 +85,7 @@ def test_bad_config_files(exe: Path, tmp_path: Path, text: str, message: str) ->
     with pytest.raises(ExperimentConfigError, match=message):
         load_config(bad)
     r = run(exe, "--config", str(bad), cwd=tmp_path)
-    assert r.returncode == EXIT_USAGE
-    assert message in r.stderr
+    assert message in _one_error_line(r)
 
 
 def test_derived_params_change_only_run_keys(small_config: Path, tmp_path: Path) -> None:

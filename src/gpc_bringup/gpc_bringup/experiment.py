@@ -119,7 +119,7 @@ def _load_layer(path: Path) -> dict[str, Any]:
     try:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ExperimentConfigError(f"config file {path} is not valid YAML: {exc}") from None
+        raise ExperimentConfigError(f"config file {path} is not valid YAML: {' '.join(str(exc).split())}") from None
     if not isinstance(doc, dict):
         raise ExperimentConfigError(f"config file {path} must map node names to 'ros__parameters' blocks")
     for key, block in doc.items():
