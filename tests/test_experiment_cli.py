@@ -303,3 +303,16 @@ def test_short_offline_run_is_invalid_unless_allowed(exe: Path, tmp_path: Path) 
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert report["valid"] is False and report["nr"]["valid"] is False
     assert (tmp_path / "out" / "report.md").read_text().splitlines()[2].startswith("**INVALID**")
+
+
+def test_output_lock_is_exclusive_and_released(tmp_path: Path) -> None:
+    from gpc_bringup.errors import OutputLockedError
+    from gpc_bringup.outdir import OutputLock
+
+    first = OutputLock(tmp_path)
+    first.acquire()
+    with pytest.raises(OutputLockedError, match=rf"is in use by another gpc_experiment run \(pid {__import__('os').getpid()}, "):
+        OutputLock(tmp_path).acquire()
+    first.release()
+    with OutputLock(tmp_path):  # free again
+        pass

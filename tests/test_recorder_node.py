@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Any, Callable
 
 import pytest
-from rclpy.qos import QoSProfile
 
 from gpc_msgs_py.bag import BagReader, reindex
 from gpc_msgs_py.contract import CLOCK_TOPIC, DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC

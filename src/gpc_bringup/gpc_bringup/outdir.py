@@ -51,7 +51,11 @@ class OutputLock:
 
     def acquire(self) -> None:
         """Take the lock without waiting and record this process as its holder."""
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        except OSError as exc:
+            raise OutputLockedError(f"--out {self.out}: cannot create the lock file {self.path}: "
+                                    f"{(exc.strerror or str(exc)).lower()}") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -60,12 +64,16 @@ class OutputLock:
             raise OutputLockedError(
                 f"--out {self.out} is in use by another gpc_experiment run ({holder}); wait for it to finish "
                 f"or choose another --out") from None
-        except BaseException:
+        except OSError as exc:
             os.close(fd)
-            raise
+            raise OutputLockedError(f"--out {self.out}: cannot lock {self.path}: "
+                                    f"{(exc.strerror or str(exc)).lower()}") from None
         info = {"pid": os.getpid(), "started": time.strftime("%Y-%m-%d %H:%M:%S"), "argv": sys.argv}
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
+        except OSError:
+            pass  # the lock holds without the note (a full disk); a second run then names "pid unknown"
         self._fd = fd
 
     def release(self) -> None:

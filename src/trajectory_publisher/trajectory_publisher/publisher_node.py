@@ -31,7 +31,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from gpc_msgs_py.contract import JOINT_NAMES, REFERENCE_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC
+from gpc_msgs_py.contract import REFERENCE_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC
 from gpc_msgs_py.messages import make_joint_state
 from gpc_msgs_py.node_runtime import ConfigError, check_overrides, declare_parameters, run_node
 from gpc_msgs_py.qos import LATCHED_QOS, STATE_QOS

@@ -16,7 +16,7 @@ progress: :func:`gpc_msgs_py.bag.reindex.reindex` recovers the rest.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Mapping, Sequence
