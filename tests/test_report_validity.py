@@ -173,3 +173,12 @@ def test_gpc_report_short_and_recovered_runs(tmp_path: Path) -> None:
     assert report["nr"]["invalid_reasons"] == [
         "its bag was recovered, not closed by the recorder (bag_reindex rebuilt metadata.yaml (the writer did not "
         "close the bag)); data may be missing"]
+
+
+def test_gpc_report_output_directory_that_is_a_file_exits_2(tmp_path: Path) -> None:
+    bag = write_bag(tmp_path / "bag", [])
+    (tmp_path / "out").write_text("x")
+    exe = resolve_executable("gpc_bringup", "gpc_report")
+    proc = subprocess.run([str(exe), str(bag), "-o", str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == f"gpc_report: -o {tmp_path / 'out'} is a file, not a directory"

@@ -383,6 +383,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.label is not None and len(args.label) != len(args.bags):
         parser.error(f"{len(args.label)} --label given for {len(args.bags)} bags")
+    from gpc_bringup.errors import UserPathError
+    from gpc_bringup.user_paths import check_output_dir
+
+    try:
+        check_output_dir(args.out_dir, "-o")
+    except UserPathError as exc:
+        print(f"gpc_report: {exc}", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
     runs: list[RunData] = []
     taken: set[str] = set()
     for i, bag in enumerate(args.bags):
