@@ -4,7 +4,7 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import pytest
 
@@ -54,3 +54,35 @@ def start_node(ros_domain: int, tmp_path: Path) -> Iterator[Callable[..., NodePr
     yield _start
     for p in procs:
         p.stop()
+
+
+OfflineRun = Callable[..., "tuple[Any, dict[str, Any]]"]
+
+
+@pytest.fixture(scope="session")
+def offline_run() -> OfflineRun:
+    """Run the offline engine once per (config files, mode, overrides, duration) in the session.
+
+    Call it as ``offline_run(("config/paper.yaml",), "nr", overrides=None, duration_s=None)`` with
+    paths relative to ``share/gpc_bringup`` (found through the ament index, as the launcher finds
+    them); it returns ``(RunData, compute_metrics(...))`` with the end-effector measures included.
+    Runs are cached, so the headline and the scenario tests share e.g. the 5 kg paper runs.
+    """
+    from gpc_bringup.metrics import compute_metrics, robot_forward_kinematics
+    from gpc_bringup.offline import run_offline
+    from gpc_msgs_py.executables import share_file
+
+    fk = robot_forward_kinematics()
+    cache: dict[tuple, tuple[Any, dict[str, Any]]] = {}
+
+    def _run(configs: Sequence[str], mode: str, overrides: Mapping[str, Mapping[str, Any]] | None = None,
+             duration_s: float | None = None) -> tuple[Any, dict[str, Any]]:
+        key = (tuple(configs), mode, repr(sorted((k, sorted(v.items())) for k, v in (overrides or {}).items())),
+               duration_s)
+        if key not in cache:
+            paths = [share_file("gpc_bringup", c) for c in configs]
+            run = run_offline(paths, mode, overrides=overrides, duration_s=duration_s)
+            cache[key] = (run, compute_metrics(run, fk))
+        return cache[key]
+
+    return _run
