@@ -21,21 +21,30 @@ FINAL_TOL_RAD = 1e-4
 PAPER = share_file("gpc_bringup", "config/paper.yaml")
 
 
-def run_with_reset(mode: str, fault_k: int, reset_estimator: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Run the paper file, reset the simulator at ``fault_k``; return final errors, |tau| peaks, limits."""
+def run_with_reset(mode: str, fault_k: int, reset_estimator: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Run the paper file, reset the simulator at ``fault_k``.
+
+    Returns the final errors, the controllers' COMMANDED torques (status ``u``, one row per step),
+    the torques the simulator applied for them, and the actuator limits.
+    """
     dt_s = float(load_experiment(PAPER).sim["dt"])
     run = run_offline(PAPER, mode, duration_s=(fault_k + RECOVERY_STEPS) * dt_s, reset_at_step=fault_k,
                       reset_estimator=reset_estimator)
-    tau_peak = np.max(np.abs(run.tau_nm[:-1]), axis=0)
-    return run.q_ref_rad[-1] - run.q_rad[-1], tau_peak, run.tau_max_nm
+    u = np.column_stack([run.status[j]["u"] for j in run.joint_names])
+    return run.q_ref_rad[-1] - run.q_rad[-1], u, run.tau_nm[:-1], run.tau_max_nm
 
 
 @pytest.mark.parametrize("reset_estimator", [False, True], ids=["estimate-kept", "estimate-reset"])
 @pytest.mark.parametrize("fault_k", [300, 800, 2500])
 def test_rls_recovers_from_a_simulator_reset(fault_k: int, reset_estimator: bool) -> None:
-    err, tau_peak, limits = run_with_reset("rls", fault_k, reset_estimator)
-    assert np.all(np.isfinite(err))
-    assert np.all(tau_peak <= limits + 1e-9)
+    err, u, applied, limits = run_with_reset("rls", fault_k, reset_estimator)
+    # the controllers' own limits (u_max = the actuator's in paper.yaml) hold the command: the
+    # simulator never had to clip one, so what it applied is exactly what was commanded
+    assert np.all(np.abs(u) <= limits), f"commanded {np.max(np.abs(u), axis=0)} N m, limits {limits}"
+    np.testing.assert_array_equal(applied, u)
+    # the step is large: some joint is driven to its limit (the recovery is not trivially gentle)
+    assert np.any(np.abs(u) >= limits * (1 - 1e-9))
+    # achieved: 1.8e-7 .. 3.3e-5 rad (the worst: reset at 800, mid-move)
     assert np.max(np.abs(err)) < FINAL_TOL_RAD, f"final errors {err} rad {RECOVERY_STEPS} steps after a reset at {fault_k}"
 
 
