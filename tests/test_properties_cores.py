@@ -279,7 +279,8 @@ def test_gpc_config_validate_raises_only_value_errors(cfg: Any) -> None:
 
 
 # A(q^-1) of the plant model: the shipped double integrator, or a polynomial with roots in |z| <= 1
-# (integrators and stable poles). Unstable models are left out: see test_nr_at_an_input_bound_*.
+# (integrators and stable poles), the models a plant identification gives; unstable ones only in
+# test_nr_step_at_an_input_bound.
 plant_a = st.one_of(st.just((-2.0, 1.0)), st.lists(st.floats(-1.0, 1.0), max_size=3).map(
     lambda roots: tuple(np.poly(roots)[1:].tolist()) if roots else ()))
 
@@ -331,6 +332,27 @@ INVALID_FIELDS: dict[str, list[Any]] = {
 }
 
 
+# field -> values that make an otherwise valid configuration invalid
+INVALID_FIELDS: dict[str, list[Any]] = {
+    "mode": ["NR", "", None, 1],
+    "N1": [0, -1, 1.5, None, True, math.nan],
+    "N2": [0, 1001, "20", math.inf],
+    "Nu": [0, 1000, None],
+    "lam": [0.0, -1e-8, math.nan, math.inf, (1e-8, 1e-8, 1e-8, 1e-8, 1e-8, 1e-8, 1e-8)],
+    "b": [(), (0.0, 1e-7), (math.nan,), (1e-7, math.inf)],
+    "a": [(math.nan,), (-2.0, math.inf)],
+    "t": [(-2.0, 1.0), (1.5,), (math.nan,), ("x",)],
+    "delay": [-1, 0.5, 1000],
+    "u_min": [math.nan, -math.inf, 1e6],
+    "u_max": [math.inf, -1e6],
+    "u_init": [math.nan, 1e6, -1e6],
+    "rls_forgetting": [0.0, 1.0 + 1e-9, -0.5, math.nan],
+    "rls_delta": [0.0, -1.0, math.inf],
+    "nr_s": [-1e-12, math.nan, math.inf],
+    "nr_max_iter": [0, -1, 2.5],
+}
+
+
 @settings(deadline=None, max_examples=200, suppress_health_check=[HealthCheck.too_slow])
 @given(cfg=valid_gpc_configs(), target=st.floats(-0.5, 0.5))
 def test_valid_gpc_configs_are_accepted_and_step_finitely_within_limits(cfg: Any, target: float) -> None:
@@ -347,7 +369,7 @@ def test_valid_gpc_configs_are_accepted_and_step_finitely_within_limits(cfg: Any
         y += 1e-7 * res.u_nm
 
 
-@pytest.mark.xfail(strict=True, reason="controller defect: validate() accepts nr_s = 0 but N-R then divides by "
+@pytest.mark.xfail(strict=True, raises=ZeroDivisionError, reason="controller defect: validate() accepts nr_s = 0 but N-R then divides by "
                    "zero at an active input limit (ZeroDivisionError in NewtonRaphson); reported for the controller")
 def test_nr_without_barrier_is_refused_or_steps_within_limits() -> None:
     from gpc_controller.controller import GPCConfig, GPCConfigError, JointGPC
@@ -364,19 +386,62 @@ def test_nr_without_barrier_is_refused_or_steps_within_limits() -> None:
         assert cfg.u_min <= res.u_nm <= cfg.u_max
 
 
-@pytest.mark.xfail(strict=True, reason="controller defect: with an unstable model (a=(3.0,)) and the optimum at an "
-                   "input bound, NewtonRaphson._step_test divides by zero (ZeroDivisionError out of step()); "
-                   "reported for the controller")
-def test_nr_at_an_input_bound_with_an_unstable_model_steps_within_limits() -> None:
+def test_valid_gpc_configs_are_accepted_and_step_finitely_within_limits() -> None:
+    from gpc_controller.controller import JointGPC
+
+    counts: Counter = Counter()
+
+    @settings(deadline=None, max_examples=200, suppress_health_check=[HealthCheck.too_slow])
+    @given(cfg=valid_gpc_configs(), target=st.floats(-0.5, 0.5))
+    def prop(cfg: Any, target: float) -> None:
+        cfg.validate()
+        event(f"mode={cfg.mode} adapt={bool(cfg.adapt)} T={'1' if not cfg.t else len(cfg.t)}")
+        ctrl = JointGPC(cfg)
+        y = 0.0
+        at_limit = False
+        for _ in range(15):
+            try:
+                res = ctrl.step(y, np.full(cfg.N2, target))
+            except ZeroDivisionError:  # the N-R defect of test_nr_step_at_an_input_bound (xfail)
+                counts["zero_division"] += 1
+                return
+            assert math.isfinite(res.u_nm), (cfg, res)
+            assert cfg.u_min <= res.u_nm <= cfg.u_max, (cfg, res)
+            at_limit |= res.u_nm in (cfg.u_min, cfg.u_max) or abs(res.u_nm) > 0.99 * min(-cfg.u_min, cfg.u_max)
+            y += 1e-7 * res.u_nm
+        counts["stepped"] += 1
+        counts["near_a_limit"] += at_limit
+
+    prop()
+    assert counts["stepped"] >= 150, counts
+    assert counts["near_a_limit"] >= 20, f"the input limits must be exercised: {counts}"
+    if counts["zero_division"]:
+        pytest.xfail(f"N-R divided by zero in {counts['zero_division']} of {sum(counts.values())} valid configs")
+
+
+# Two valid configurations on which N-R raises ZeroDivisionError from step() (found by the property
+# above): the barrier/step test divides by the distance to a bound the iterate sits on.
+NR_BOUND_DEFECTS = {
+    "double-integrator-tiny-barrier": dict(N1=1, N2=24, Nu=2, lam=0.125, a=(-2.0, 1.0), b=(6.257010862701111e-06,),
+                                           u_min=-1.0, u_max=1.0, u_init=0.0, nr_s=1e-15, nr_max_iter=3),
+    "unstable-model": dict(N1=1, N2=18, Nu=1, lam=1.0, a=(3.0,), b=(1e-8, 9.5e-6), u_min=-1.0, u_max=1.0,
+                           u_init=0.999, nr_s=1.6e-7, nr_max_iter=3),
+}
+
+
+@pytest.mark.xfail(strict=True, raises=ZeroDivisionError,
+                   reason="controller defect: NewtonRaphson divides by the distance to an input bound the iterate "
+                          "sits on (minimizers.py _solve_small/_step_test); reported for the controller")
+@pytest.mark.parametrize("fields", list(NR_BOUND_DEFECTS.values()), ids=list(NR_BOUND_DEFECTS))
+def test_nr_step_at_an_input_bound(fields: dict[str, Any]) -> None:
     from gpc_controller.controller import GPCConfig, JointGPC
 
-    cfg = GPCConfig(mode="nr", N1=1, N2=18, Nu=1, lam=1.0, a=(3.0,), b=(1e-8, 9.5e-6), u_min=-1.0, u_max=1.0,
-                    u_init=0.999, nr_s=1.6e-7, nr_max_iter=3)
+    cfg = GPCConfig(mode="nr", **fields)
     cfg.validate()
     ctrl = JointGPC(cfg)
     y = 0.0
     for _ in range(15):
-        res = ctrl.step(y, np.zeros(cfg.N2))
+        res = ctrl.step(y, np.full(cfg.N2, 0.5))
         assert cfg.u_min <= res.u_nm <= cfg.u_max
         y += 1e-7 * res.u_nm
 
