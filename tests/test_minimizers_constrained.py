@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
-from gpc_controller.minimizers import NewtonRaphson, SolverError, quadratic_in_u
+from gpc_controller.minimizers import NewtonRaphson, quadratic_in_u
 from gpc_controller.carima import CARIMAModel
 from gpc_controller.predictor import predictor_matrices
 
@@ -92,8 +92,10 @@ def test_every_iterate_stays_strictly_inside_from_a_poor_start(nu: int) -> None:
 def test_float_and_lapack_paths_agree_on_constrained_problems(nu: int) -> None:
     nr, c, U_star = _problem(nu, 7)
     U0 = nr.start_point(c.tolist(), U_star.tolist(), [0.0] * nu)
-    a = nr._solve_small(c.tolist(), U0)
-    b = nr._solve_numpy(c, np.array(U0))
+    assert nr.small, "the float path is the one for this Nu"
+    a = nr.solve(c, np.array(U0))
+    nr.small = False  # the public switch: solve() takes the LAPACK path
+    b = nr.solve(c, np.array(U0))
     np.testing.assert_allclose(a[0], b[0], atol=1e-12)
     assert a[1] == b[1] and a[2] == b[2]
     np.testing.assert_allclose(a[3], b[3], rtol=1e-10)
@@ -117,26 +119,32 @@ def test_nonfinite_data_give_a_finite_start_and_no_silent_result(bad: float) -> 
     cl[2] = bad
     U0 = nr.start_point(cl, U_unc, [0.0] * 4)
     assert all(U_MIN < u < U_MAX for u in U0)
-    try:
-        U, _it, conv, phi = nr.solve_floats(cl, U0)
-    except SolverError:
-        return
-    # the controller falls back to the clipped analytic law on a non-finite result
-    assert not conv or not math.isfinite(phi) or not all(math.isfinite(u) for u in U)
+    # No silent result: the non-finite datum propagates into U (the solver does not raise), and the
+    # controller, which checks U for finiteness, falls back to the clipped analytic law.
+    U, _it, _conv, phi = nr.solve_floats(cl, U0)
+    assert len(U) == 4 and not any(math.isfinite(u) for u in U), U
+    assert not math.isfinite(phi)
 
 
 @pytest.mark.parametrize(("nu", "seed"), CASES)
 @pytest.mark.parametrize("start", ["zero", "upper", "lower"])
-def test_primal_active_set_fallback_solves_the_bounded_qp(nu: int, seed: int, start: str) -> None:
-    nr, c, _U_star = _problem(nu, seed)
+def test_start_point_and_newton_solve_the_bounded_qp_from_any_previous_solution(nu: int, seed: int, start: str) -> None:
+    # the warm start (the active-set crash, with its primal fallback) from a previous solution at
+    # zero or all at one bound, then Newton: the bounded QP's optimum, up to the barrier's bias
+    nr, c, U_star = _problem(nu, seed)
     ref = _bounded_qp(nr.Q, c)
     x0 = {"zero": [0.0] * nu, "upper": [U_MAX] * nu, "lower": [U_MIN] * nu}[start]
-    res = nr._primal_active_set(c.tolist(), x0)
-    assert res is not None
-    act, U, g, _F, _L = res
-    np.testing.assert_allclose(U, ref, atol=1e-9)
-    for a, gi in zip(act, g):  # KKT: multipliers of the fixed inputs have the right sign
-        assert (a == 0) or (a > 0 and gi <= 0.0) or (a < 0 and gi >= 0.0)
+    U0 = nr.start_point(c.tolist(), U_star.tolist(), x0)
+    assert all(U_MIN < u < U_MAX for u in U0)
+    U, _it, conv, phi = nr.solve_floats(c.tolist(), U0)
+    assert conv and math.isfinite(phi)
+    np.testing.assert_allclose(U, ref, atol=TOL)  # 2.3e-4 achieved at most (s = 1e-8)
+    g = nr.Q @ np.asarray(U) + c  # KKT: at an active bound the gradient points out of the box
+    for u, gi in zip(U, g):
+        if u - U_MIN < 1e-2:
+            assert gi > 0.0
+        elif U_MAX - u < 1e-2:
+            assert gi < 0.0
 
 
 @pytest.mark.parametrize("nu", [1, 2, 3, 5, 10])
@@ -148,7 +156,6 @@ def test_crash_point_terms_give_the_same_newton_iteration(nu: int, bound: float)
     U_star = np.full(nu, bound + (5.0 if bound > 0 else -5.0))
     c = (-nr.Q @ U_star).tolist()
     U0 = nr.start_point(c, U_star.tolist(), [bound] * nu)
-    assert nr._pre is not None and nr._pre[0] is U0
     a = nr.solve_floats(c, U0)
     b = nr.solve_floats(c, list(U0))
     assert a[1] == b[1] and a[2] and b[2]
