@@ -7,14 +7,21 @@ four are held by its brake, stepping.py), one ``gpc_node`` per controlled joint
 (``/joint_states``, ``/diagnostics``, the latched ``/reference_trajectory``). Faults are SIGKILLs and
 restarts of single processes, and the ``/puma_sim/reset`` service.
 
-Bounds asserted (measured values are in docs/failure_behaviour.md):
+Lockstep makes every run deterministic, so the bounds are about 10x what the runs achieve (the
+figures are printed with ``-s``; docs/failure_behaviour.md):
 
 - killed controller: its joint moves < ``RUNAWAY_BOUND_RAD`` from where the fault began until the
-  controller is back; the restarted controller takes the joint with a torque step
-  < ``READOPT_TORQUE_JUMP_NM`` and tracks again to < ``TRACK_TOL_RAD`` at the end;
-- dead trajectory publisher: the run completes and tracks to < ``TRACK_TOL_RAD``;
-- restarted / reset simulator (nr and rls): torques stay within the limits, the tracking error is
-  < 10 ``TRACK_TOL_RAD`` from 200 steps after the restart and the run ends tracking to < ``TRACK_TOL_RAD``.
+  controller is back (7.9e-7 rad achieved); the restarted controller takes the joint with a torque
+  step < ``READOPT_TORQUE_JUMP_NM`` (8.2 N m) and 1000 steps later tracks to < ``SETTLED_TOL_RAD``
+  (2.8e-12 rad);
+- dead trajectory publisher: the run completes and tracks to < ``TRACK_MAX_RAD[mode]``
+  (6.3e-6 / 1.7e-6 rad);
+- restarted / reset simulator (nr and rls): the tracking error from 200 steps after the restart is
+  < ``RECOVERY_TOL_RAD[how, mode]`` and the run ends (mid-move, 2 s) tracking to < ``MID_MOVE_TOL_RAD``.
+
+Everywhere the COMMANDED torques (``/effort_commands``) stay within the actuator limits, and the
+simulator counts no command rejected for exceeding them (``rejected.out_of_limit``) and no saturated
+step (``SimDiag.SATURATION``, where it reports them).
 """
 from __future__ import annotations
 
@@ -26,7 +33,8 @@ import numpy as np
 import pytest
 import yaml
 
-from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC, JOINT_NAMES, JOINT_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC
+from gpc_msgs_py.contract import (DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, JOINT_NAMES, JOINT_STATES_TOPIC,
+                                  REFERENCE_TRAJECTORY_TOPIC, SIM_STATUS_NAME, SimDiag)
 from gpc_msgs_py.executables import resolve_executable, share_file
 from gpc_msgs_py.messages import stamp_to_ns
 from rostest_utils import wait_until
@@ -35,10 +43,24 @@ pytestmark = pytest.mark.ros
 
 DT_NS = 1_000_000
 CONTROLLED = ("joint2", "joint3")
-RUNAWAY_BOUND_RAD = 0.05
+RUNAWAY_BOUND_RAD = 1e-5
 READOPT_TORQUE_JUMP_NM = 25.0
-TRACK_TOL_RAD = 5e-3
-TAU_MAX_NM = np.array([97.6, 186.4, 89.4, 24.2, 20.1, 21.3])
+SETTLED_TOL_RAD = 3e-11
+TRACK_MAX_RAD = {"nr": 6e-5, "rls": 2e-5}
+MID_MOVE_TOL_RAD = 7e-5
+# (how, mode) -> max tracking error from 200 steps after the fault; achieved 6.3e-6, 2.1e-6 (restart:
+# a fresh run) and 1.5e-3, 3.9e-5 (reset: a set-point step back to the start while the move runs on)
+RECOVERY_TOL_RAD = {("kill_and_start", "nr"): 6e-5, ("kill_and_start", "rls"): 2e-5,
+                    ("reset_service", "nr"): 1.5e-2, ("reset_service", "rls"): 4e-4}
+
+
+def _tau_max_nm() -> np.ndarray:
+    from puma_sim.robot import load_robot
+
+    return np.asarray(load_robot().tau_max_nm, dtype=float)
+
+
+TAU_MAX_NM = _tau_max_nm()
 
 
 def write_params(tmp_path: Path, mode: str, duration_s: float, move_time_s: float = 4.0, **sim: Any) -> Path:
@@ -46,9 +68,12 @@ def write_params(tmp_path: Path, mode: str, duration_s: float, move_time_s: floa
     doc["/gpc/*"]["ros__parameters"]["mode"] = mode
     doc["trajectory_publisher"]["ros__parameters"]["move_time"] = move_time_s
     doc["puma_sim"]["ros__parameters"].update(
-        duration=duration_s, controlled_joints=list(CONTROLLED), command_timeout=1.0, hold_steps=20,
+        duration=duration_s, controlled_joints=list(CONTROLLED), command_timeout=2.0, hold_steps=20,
         wait_for_subscribers=[f"/joint_states:{len(CONTROLLED) + 1}", "/diagnostics:1", "/reference_trajectory:2"],
-        start_settle=0.3, **sim)
+        start_settle=0.0, **sim)
+    # command_timeout: paper.yaml's 2 s, so that a stall of a loaded machine never times out a healthy
+    # joint; start_settle 0: start_stack waits until every controller holds the reference, and
+    # lockstep waits for (and re-sends the state to) a joint whose first command is late
     path = tmp_path / f"params_{mode}.yaml"
     path.write_text(yaml.safe_dump(doc))
     return path
@@ -77,7 +102,7 @@ class Observer:
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
-        from gpc_msgs_py.qos import LATCHED_QOS, STATE_QOS, STATUS_QOS
+        from gpc_msgs_py.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS, STATUS_QOS
 
         self.node = Node("fault_observer", context=ctx)
         self.runs: list[dict[int, tuple[np.ndarray, np.ndarray]]] = [{}]
@@ -88,6 +113,8 @@ class Observer:
         self.traj = None
         self.node.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_state, STATE_QOS)
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diag, STATUS_QOS)
+        self.commanded_max: dict[str, float] = {}
+        self.node.create_subscription(JointState, EFFORT_COMMANDS_TOPIC, self._on_command, COMMAND_QOS)
         self.node.create_subscription(JointTrajectory, REFERENCE_TRAJECTORY_TOPIC, self._on_traj, LATCHED_QOS)
         self.executor = EventsExecutor(context=ctx)
         self.executor.add_node(self.node)
@@ -99,10 +126,14 @@ class Observer:
         self.last_stamp = t
         self.runs[-1][t // DT_NS] = (np.array(msg.position), np.array(msg.effort))
 
+    def _on_command(self, msg) -> None:
+        for name, tau in zip(msg.name, msg.effort):
+            self.commanded_max[name] = max(self.commanded_max.get(name, 0.0), abs(float(tau)))
+
     def _on_diag(self, msg) -> None:
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
-            if st.name == "puma_sim":
+            if st.name == SIM_STATUS_NAME:
                 self.sim_diag = values
             elif st.name == "puma_sim/command_timeout":
                 self.events.append({**values, "message": st.message})
@@ -160,11 +191,22 @@ def start_stack(start_node, params: Path, observer: Observer) -> dict[str, Any]:
     return procs
 
 
-def finish(proc, observer: Observer, timeout_s: float = 120.0) -> int:
+def finish(proc, observer: Observer, end_k: int, timeout_s: float = 120.0) -> int:
+    """Wait until the observer holds state ``end_k`` and the simulator has exited; its return code."""
+    observer.wait_step(end_k, timeout_s)
     wait_until(lambda: not proc.alive(), timeout_s, f"puma_sim to finish\n{proc.output[-2000:]}", observer.spin)
-    for _ in range(50):
-        observer.spin()
     return proc.proc.returncode
+
+
+def assert_commands_within_limits(observer: Observer) -> None:
+    """The controllers' commands stayed within the actuator limits; the simulator clipped or refused none."""
+    for j in CONTROLLED:
+        limit = TAU_MAX_NM[JOINT_NAMES.index(j)]
+        assert j in observer.commanded_max, f"no command of {j} was seen"
+        assert observer.commanded_max[j] <= limit, f"{j} commanded {observer.commanded_max[j]} N m, limit {limit}"
+        saturated = int(observer.sim_diag.get(SimDiag.per_joint(SimDiag.SATURATION, j), "0"))
+        assert saturated == 0, f"{saturated} saturated steps of {j}: {observer.sim_diag}"
+    assert int(observer.sim_diag.get("rejected.out_of_limit", "0")) == 0, observer.sim_diag
 
 
 def test_killed_controller_is_braked_then_restarted_bumplessly(start_node, observer: Observer, tmp_path: Path) -> None:
@@ -203,10 +245,10 @@ def test_killed_controller_is_braked_then_restarted_bumplessly(start_node, obser
     # torque step at re-adoption vs the brake torque just before (state k carries the torque of step k-1 -> k)
     jump = np.max(np.abs(np.diff(tau[k_back - 2:k_back + 5, j2])))
     assert jump < READOPT_TORQUE_JUMP_NM, f"torque jump {jump:.2f} N m at re-adoption (step {k_back})"
-    assert np.all(np.abs(tau) <= TAU_MAX_NM + 1e-9)
+    assert_commands_within_limits(observer)
     # (gpc_node answers no state before it holds a trajectory: the re-adoption shows it got the latched one)
     err = np.abs(observer.tracking_error(n))
-    assert np.all(err < TRACK_TOL_RAD), f"final tracking error {err} rad"
+    assert np.all(err < SETTLED_TOL_RAD), f"final tracking error {err} rad"
     assert observer.sim_diag["timeouts.joint2"] == "1" and observer.sim_diag["timeouts.joint3"] == "0"
     print(f"MEASURED killed controller: fault step {k_fault}, back at {k_back}, drift {drift:.2e} rad, "
           f"re-adoption torque step {jump:.3f} N m, final error {err}")
@@ -219,12 +261,13 @@ def test_dead_trajectory_publisher_does_not_stop_tracking(start_node, observer: 
     procs = start_stack(start_node, params, observer)
     observer.wait_step(300)
     procs["traj"].proc.send_signal(signal.SIGKILL)
-    assert finish(procs["sim"], observer) == 0
+    assert finish(procs["sim"], observer, n) == 0
     ks, _q, _tau = observer.arrays()
     assert list(ks) == list(range(n + 1))
     err = np.max(np.abs([observer.tracking_error(k) for k in range(0, n + 1, 50)]))
-    assert err < TRACK_TOL_RAD, f"max tracking error {err} rad after the publisher died"
+    assert err < TRACK_MAX_RAD[mode], f"max tracking error {err} rad after the publisher died"
     assert all(procs[j].alive() for j in CONTROLLED)
+    assert_commands_within_limits(observer)
     print(f"MEASURED dead trajectory publisher {mode}: max tracking error {err:.2e} rad")
 
 
@@ -249,18 +292,19 @@ def test_simulator_restart_reinitialises_controllers(start_node, observer: Obser
         wait_until(fut.done, 20.0, "the reset answer", observer.spin)
         assert fut.result().success
         sim, end_k = procs["sim"], n
-    assert finish(sim, observer) == 0, sim.output[-2000:]
+    assert finish(sim, observer, end_k) == 0, sim.output[-2000:]
     ks, q, tau = observer.arrays()
     assert ks[-1] == end_k
-    assert np.all(np.isfinite(q)) and np.all(np.abs(tau) <= TAU_MAX_NM + 1e-9)
-    sat = {j: int(observer.sim_diag[f"saturation.{j}"]) for j in CONTROLLED}
+    assert list(ks) == list(range(end_k + 1)), "lockstep lost or duplicated states"
+    assert_commands_within_limits(observer)
+    sat = {j: observer.sim_diag.get(SimDiag.per_joint(SimDiag.SATURATION, j)) for j in CONTROLLED}
     err_end = np.abs(observer.tracking_error(end_k))
     after = [k for k in ks if k > (fault_k if how == "reset_service" else 0) + 200]
     err_after = np.max(np.abs([observer.tracking_error(k) for k in after[::20]]))
     # RLS mode re-estimates through the reset transient (the coupling torques of the other joints
     # included) without bursting because paper.yaml bounds trace(P) (rls.trace_max)
-    assert np.all(err_end < TRACK_TOL_RAD), f"final tracking error {err_end} rad (saturation {sat})"
-    assert err_after < 10 * TRACK_TOL_RAD, f"tracking error {err_after} rad 200 steps after the restart"
+    assert np.all(err_end < MID_MOVE_TOL_RAD), f"final tracking error {err_end} rad (saturation {sat})"
+    assert err_after < RECOVERY_TOL_RAD[how, mode], f"tracking error {err_after} rad 200 steps after the restart"
     j_idx = [JOINT_NAMES.index(j) for j in CONTROLLED]
     tau_peak = np.max(np.abs(tau[:, j_idx]), axis=0)
     if how == "kill_and_start":
