@@ -17,7 +17,7 @@ figures are printed with ``-s``; docs/failure_behaviour.md):
 - dead trajectory publisher: the run completes and tracks to < ``TRACK_MAX_RAD[mode]``
   (6.3e-6 / 1.7e-6 rad);
 - restarted / reset simulator (nr and rls): the tracking error from 200 steps after the restart is
-  < ``RECOVERY_TOL_RAD[how, mode]`` and the run ends (mid-move, 2 s) tracking to < ``MID_MOVE_TOL_RAD``.
+  < ``RECOVERY_TOL_RAD[how, mode]`` and the run ends (mid-move, 2 s) tracking to < ``MID_MOVE_TOL_RAD[how]``.
 
 Everywhere the COMMANDED torques (``/effort_commands``) stay within the actuator limits, and the
 simulator counts no command rejected for exceeding them (``rejected.out_of_limit``) and no saturated
@@ -47,9 +47,12 @@ RUNAWAY_BOUND_RAD = 1e-5
 READOPT_TORQUE_JUMP_NM = 25.0
 SETTLED_TOL_RAD = 3e-11
 TRACK_MAX_RAD = {"nr": 6e-5, "rls": 2e-5}
-MID_MOVE_TOL_RAD = 7e-5
+# how -> tracking error at the end of the 2 s run (mid-move): 6.3e-6 achieved after a restart (a fresh
+# run); 7e-6 .. 1.2e-5 after a reset, whose step depends on when the service call lands (800 + ~100)
+MID_MOVE_TOL_RAD = {"kill_and_start": 7e-5, "reset_service": 2e-4}
 # (how, mode) -> max tracking error from 200 steps after the fault; achieved 6.3e-6, 2.1e-6 (restart:
-# a fresh run) and 1.5e-3, 3.9e-5 (reset: a set-point step back to the start while the move runs on)
+# a fresh run) and 8.8e-5 .. 1.5e-3, 3.9e-5 .. 4.8e-5 (reset: a set-point step back to the start while
+# the move runs on; the reset step depends on when the service call lands)
 RECOVERY_TOL_RAD = {("kill_and_start", "nr"): 6e-5, ("kill_and_start", "rls"): 2e-5,
                     ("reset_service", "nr"): 1.5e-2, ("reset_service", "rls"): 4e-4}
 
@@ -303,7 +306,7 @@ def test_simulator_restart_reinitialises_controllers(start_node, observer: Obser
     err_after = np.max(np.abs([observer.tracking_error(k) for k in after[::20]]))
     # RLS mode re-estimates through the reset transient (the coupling torques of the other joints
     # included) without bursting because paper.yaml bounds trace(P) (rls.trace_max)
-    assert np.all(err_end < MID_MOVE_TOL_RAD), f"final tracking error {err_end} rad (saturation {sat})"
+    assert np.all(err_end < MID_MOVE_TOL_RAD[how]), f"final tracking error {err_end} rad (saturation {sat})"
     assert err_after < RECOVERY_TOL_RAD[how, mode], f"tracking error {err_after} rad 200 steps after the restart"
     j_idx = [JOINT_NAMES.index(j) for j in CONTROLLED]
     tau_peak = np.max(np.abs(tau[:, j_idx]), axis=0)

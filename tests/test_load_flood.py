@@ -5,11 +5,13 @@ launcher's domain, bounded in count and time. Its messages are well-formed CDR t
 nodes must reject (effort commands answering a stamp no state has; joint states naming an unknown
 joint with a negative stamp), so that only the *load* can change the result. The run must:
 
-- complete all N steps (no stall). If no command timed out, the states equal the offline engine's
-  on the same parameter file to 1e-9 rad (lockstep is deterministic whatever the load); a flood
-  beyond what a node can reject evicts real messages from its KEEP_LAST queue, and then the
-  command-timeout policy (hold, brake) applies: the arm must not run away (it stays within the clean
-  run's excursion plus FLOOD_DEVIATION_BOUND_RAD) — the figures are printed;
+- complete all N steps (no stall);
+- equal the offline engine on the same parameter file to 1e-9 rad on every state up to the first
+  command timeout the simulator announces (all of them when none is announced: lockstep is
+  deterministic whatever the load). A flood beyond what a node can reject evicts real messages from
+  its KEEP_LAST queue, and then the command-timeout policy (hold, brake) applies: from there on the
+  arm must not run away (within the clean run's excursion plus FLOOD_DEVIATION_BOUND_RAD), and every
+  timeout counted must have been announced on ``/diagnostics`` — the figures are printed;
 - keep the simulator's peak RSS (``VmHWM``) below :data:`SIM_RSS_BOUND_MB`;
 - leave a bag that ``rosbags`` reads, with the right counts on the topics not flooded, and the
   flood visibly received (the receivers' rejection counters in the recorded ``/diagnostics``). On the
@@ -62,6 +64,7 @@ def read_bag(bag: Path) -> dict:
     counts: dict[str, int] = {}
     stamps, q, rogue_states = [], [], 0
     diag: dict[str, dict[str, str]] = {}
+    timeout_events: list[dict[str, str]] = []
     status_stamps: dict[str, list[int]] = {}
     with AnyReader([bag]) as reader:
         for conn, _t, raw in reader.messages():
@@ -77,16 +80,19 @@ def read_bag(bag: Path) -> dict:
                 msg = reader.deserialize(raw, conn.msgtype)
                 for st in msg.status:
                     diag[st.name] = {kv.key: kv.value for kv in st.values}  # the latest report wins
+                    if st.name == "puma_sim/command_timeout":
+                        timeout_events.append(diag[st.name])
             elif conn.topic.endswith("/status") and conn.topic.startswith("/gpc/"):
                 msg = reader.deserialize(raw, conn.msgtype)
                 status_stamps.setdefault(conn.topic, []).append(
                     msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
     return {"counts": counts, "stamps_ns": np.asarray(stamps), "q": np.asarray(q), "rogue_states": rogue_states,
-            "diag": diag, "status_stamps": status_stamps}
+            "diag": diag, "status_stamps": status_stamps, "timeout_events": timeout_events}
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def domain() -> int:
+    """A domain of its own for each flood run (no rogue of one run can reach the next)."""
     with reserve_domain() as d:
         yield d
 
@@ -129,21 +135,23 @@ def test_flood_does_not_stall_or_corrupt_lockstep(topic: str, domain: int, tmp_p
     assert run.timing is not None, f"no timing.json in {run.out}"
     print(f"MEASURED flood on {topic}: {rogue['published']} rogue messages "
           f"({rogue.get('rate_hz', float('nan')):.0f}/s offered), {timeouts} command timeouts, "
-          f"max deviation from the clean run {deviation:.3g} rad, {missing} of {published} states missing "
+          f"max deviation from the clean run {deviation:.3g} rad (first timeout at step {min([int(e['step']) for e in bag['timeout_events'] if e.get('event') == 'start'], default=-1)}), {missing} of {published} states missing "
           f"from the bag, "
           f"{N_STEPS / run.timing['stepping_wall_s']:.0f} steps/s held, sim peak RSS "
           f"{run.peak_rss_kb['/puma_sim'] / 1024:.0f} MB")
-    if timeouts == 0:
-        # Nothing timed out: lockstep is deterministic whatever the load.
-        np.testing.assert_allclose(bag["q"][first], q_clean, rtol=0, atol=TOLERANCE_RAD)
-    else:
-        # A flood beyond what a node can reject evicts real messages from a KEEP_LAST queue; a joint
-        # silent for command_timeout is held, then braked (the documented policy) while the clean
-        # run moves on. No run-away: the arm stays within the clean run's own excursion plus the
-        # brake's bound.
-        excursion = np.max(np.abs(offline.q_rad - offline.q_rad[0]), axis=0)
-        per_joint = np.max(np.abs(bag["q"][first] - q_clean), axis=0)
-        assert np.all(per_joint <= excursion + FLOOD_DEVIATION_BOUND_RAD), (per_joint, excursion)
+    # Every state up to the first announced timeout (all of them without one) is the clean run's:
+    # lockstep is deterministic whatever the load. From the first timeout on the hold-then-brake
+    # policy applies and the run may depart from the clean one, by no more than the brake's bound.
+    starts = [int(e["step"]) for e in bag["timeout_events"] if e.get("event") == "start"]
+    assert len(starts) >= timeouts, f"{timeouts} timeouts counted, {len(starts)} announced: {bag['timeout_events']}"
+    k_first = min(starts, default=N_STEPS)
+    exact = unique // dt_ns <= k_first
+    assert np.count_nonzero(exact) >= min(k_first + 1, N_STEPS + 1) - missing
+    np.testing.assert_allclose(bag["q"][first][exact], q_clean[exact], rtol=0, atol=TOLERANCE_RAD,
+                               err_msg=f"states up to the first timeout (step {k_first})")
+    excursion = np.max(np.abs(offline.q_rad - offline.q_rad[0]), axis=0)
+    per_joint = np.max(np.abs(bag["q"][first] - q_clean), axis=0)
+    assert np.all(per_joint <= excursion + FLOOD_DEVIATION_BOUND_RAD), (per_joint, excursion)
 
     # 2. memory: the simulator's peak RSS stays bounded.
     sim_mb = run.peak_rss_kb["/puma_sim"] / 1024
@@ -160,13 +168,12 @@ def test_flood_does_not_stall_or_corrupt_lockstep(topic: str, domain: int, tmp_p
         st = np.asarray(bag["status_stamps"][f"/gpc/{joint}/status"])
         # One status per state stepped through the core, in order: states 0..N-1 (and N if it arrived
         # before the stop). A controller whose reader queue the flood overran misses some states
-        # (they are the ones the simulator timed out); without timeouts none is missing.
+        # (they are the ones the simulator timed out); before the first timeout none is missing.
         assert np.all(np.diff(st) > 0), joint
-        if timeouts == 0:
-            np.testing.assert_array_equal(st[:N_STEPS], np.arange(N_STEPS) * dt_ns)
-            assert len(st) in (N_STEPS, N_STEPS + 1), (joint, len(st))
-        else:
-            assert set(st.tolist()) <= set(range(0, (N_STEPS + 1) * dt_ns, dt_ns)), joint
+        assert set(st.tolist()) <= set(range(0, (N_STEPS + 1) * dt_ns, dt_ns)), joint
+        # every state up to the first timeout was stepped through every controller's core
+        before = np.arange(min(k_first, N_STEPS)) * dt_ns
+        np.testing.assert_array_equal(st[:before.size], before, err_msg=f"{joint} status before step {k_first}")
     if topic == "/effort_commands":
         assert counts["/joint_states"] == N_STEPS + 1 + republished, counts
         assert int(sim.get("rejected.unknown_stamp", 0)) >= MIN_REJECTED, sim

@@ -1,9 +1,11 @@
 """A lockstep ROS run and an offline run of the same parameter file give the same trajectories.
 
-The live stack (nine node processes, Fast DDS, the recorder) runs both modes for a shortened
-experiment; the offline engine then runs the exact parameter file each live run used
-(``<out>/<mode>/params.yaml``). Lockstep makes the live run deterministic and every value crosses
-the wire as a float64, so the joint trajectories must agree to 1e-9 rad.
+The live stack (nine node processes, Fast DDS, the recorder) runs both modes for the paper's whole
+10 s experiment (the move and the settling); the offline engine then runs the exact parameter file
+each live run used (``<out>/<mode>/params.yaml``). Lockstep makes the live run deterministic, every
+value crosses the wire as a float64 and both engines step the same cores in the same order, so the
+states, the applied torques and the controllers' commands must be the same to TOLERANCE_RAD / _NM
+(``-s`` prints the largest differences).
 """
 from __future__ import annotations
 
@@ -19,8 +21,9 @@ from gpc_msgs_py.executables import resolve_executable
 
 pytestmark = pytest.mark.ros
 
-DURATION_S = 1.0
-TOLERANCE_RAD = 1e-9
+DURATION_S = 10.0
+TOLERANCE_RAD = 1e-12
+TOLERANCE_NM = 1e-9
 
 
 @pytest.fixture(scope="module")
@@ -28,9 +31,17 @@ def live_runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("equivalence") / "exp"
     exe = resolve_executable("gpc_bringup", "gpc_experiment")
     proc = subprocess.run([str(exe), "--mode", "both", "--duration", str(DURATION_S), "--out", str(out)],
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
     return out
+
+
+def _command_difference(live: dict, offline: dict) -> float:
+    """Largest |u_live - u_offline| over the states both answered (the live run may answer the last too)."""
+    n = offline["u"].size
+    assert live["u"].size in (n, n + 1), (live["u"].size, n)
+    np.testing.assert_array_equal(live["t_s"][:n], offline["t_s"])
+    return float(np.max(np.abs(live["u"][:n] - offline["u"])))
 
 
 @pytest.mark.parametrize("mode", ["nr", "rls"])
@@ -39,7 +50,17 @@ def test_lockstep_equals_offline(live_runs: Path, mode: str) -> None:
     offline = run_offline(live_runs / mode / "params.yaml", mode, duration_s=DURATION_S)
     assert live.mode == offline.mode == mode
     np.testing.assert_array_equal(live.t_s, offline.t_s)
+    assert live.t_s[-1] == pytest.approx(DURATION_S, abs=1e-12)
+    diffs = {
+        "q_rad": float(np.max(np.abs(live.q_rad - offline.q_rad))),
+        "qd_rad_s": float(np.max(np.abs(live.qd_rad_s - offline.qd_rad_s))),
+        "tau_nm": float(np.max(np.abs(live.tau_nm[:-1] - offline.tau_nm[:-1]))),
+        "u_nm": max(_command_difference(live.status[j], offline.status[j]) for j in offline.joint_names),
+    }
+    print(f"MEASURED live - offline, {mode}, {DURATION_S} s: {diffs}")
     np.testing.assert_allclose(live.q_rad, offline.q_rad, rtol=0, atol=TOLERANCE_RAD)
     np.testing.assert_allclose(live.qd_rad_s, offline.qd_rad_s, rtol=0, atol=TOLERANCE_RAD)
-    np.testing.assert_allclose(live.tau_nm[:-1], offline.tau_nm[:-1], rtol=0, atol=1e-6)
-    assert np.max(np.abs(live.q_rad[-1] - live.q_rad[0])) > 1e-3, "the arm did not move"
+    np.testing.assert_allclose(live.tau_nm[:-1], offline.tau_nm[:-1], rtol=0, atol=TOLERANCE_NM)
+    assert diffs["u_nm"] <= TOLERANCE_NM, diffs
+    assert np.max(np.abs(live.q_rad[-1] - live.q_rad[0])) > 0.08, "the arm did not make the paper's move"
+    assert np.max(np.abs(live.q_rad[-1] - live.q_desired_rad)) < 1e-10, "the live run did not settle"
