@@ -412,6 +412,12 @@ def test_replan_refuses_wrong_goal_length(planner) -> None:
 def test_limits_come_from_the_robot_file(limits) -> None:
     assert limits.joint_names == ("joint1", "joint2", "joint3", "joint4", "joint5", "joint6")
     assert np.all(limits.position_min_rad < PAPER_Q0) and np.all(np.asarray(PAPER_QD) < limits.position_max_rad)
-    assert np.all(limits.velocity_max_rad_s > 0)
+    from puma_sim.robot import load_robot
+
+    robot = load_robot()
+    np.testing.assert_array_equal(limits.position_min_rad, robot.q_min_rad)
+    np.testing.assert_array_equal(limits.position_max_rad, robot.q_max_rad)
+    np.testing.assert_array_equal(limits.velocity_max_rad_s, robot.qd_max_rad_s)
+    assert np.all(limits.velocity_max_rad_s >= 1.0), "PUMA 560 joint rates are of the order of rad/s"
     with pytest.raises(ProfileError, match="joint 'elbow' is not a joint of the robot"):
         TrajectoryPlanner(["joint1", "elbow"], limits)
