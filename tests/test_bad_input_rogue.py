@@ -127,4 +127,4 @@ def test_rogue_messages_are_rejected_and_leave_no_trace(tmp_path: Path, monkeypa
     live = run_data_from_bag(bag)
     offline = run_offline(out / "nr" / "params.yaml", "nr", duration_s=DURATION_S)
     np.testing.assert_array_equal(live.t_s, offline.t_s)
-    np.testing.assert_allclose(live.q_rad, offline.q_rad, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(live.q_rad, offline.q_rad)  # rejected input changes nothing: bitwise

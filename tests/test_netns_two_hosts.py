@@ -39,17 +39,21 @@ pytestmark = pytest.mark.ros
 DURATION_S = 1.0
 N_STEPS = 1000
 DT_NS = 1_000_000
-TOLERANCE_RAD = 1e-9
 GATE = ["/joint_states:7", "/clock:8", "/effort_commands:2", "/flange_pose:1", "/diagnostics:1"]
 """State 0 waits for: 6 controllers + recorder on /joint_states; the same and the trajectory
 publisher on /clock (use_sim_time); the recorder on the rest (seen from the simulator's side of the
 link, so discovery has crossed it)."""
 
 
-START_SETTLE_S = 3.0
-"""The gate counts subscriptions as the simulator sees them; the reverse matches (the simulator's
-reader to each controller's writer) can lag behind across the link, and a controller whose answer
-to state 0 cannot reach the simulator within the 0.5 s command timeout is timed out (seen here)."""
+START_SETTLE_S = 0.0
+"""No settle wait: the gate counts subscriptions as the simulator sees them, and a controller whose
+answer to state 0 is lost while the reverse match (the simulator's reader to its writer) is still
+crossing the link gets the state again after ``republish_period`` and answers it, well within
+paper.yaml's 2 s command timeout. Lockstep waits, so the result is the same whatever the lag."""
+
+
+def _paper_command_timeout_s() -> float:
+    return float(load_config(share_file("gpc_bringup", "config/paper.yaml"))["puma_sim"]["ros__parameters"]["command_timeout"])
 
 
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
@@ -103,6 +107,7 @@ def test_lockstep_across_a_veth_link_equals_offline(two_hosts: dict[str, str], t
     doc = load_config(share_file("gpc_bringup", "config/paper.yaml"))
     bag_dir = tmp_path / "bag"
     params = tmp_path / "params.yaml"
+    assert _paper_command_timeout_s() >= 2.0, "a lagging reverse match needs a command timeout of seconds"
     doc["puma_sim"]["ros__parameters"].update(start_settle=START_SETTLE_S)
     write_params(derive_params(doc, "nr", bag_dir=bag_dir, duration_s=DURATION_S, gate=GATE), params)
     with open(params) as fh:
@@ -161,5 +166,5 @@ def test_lockstep_across_a_veth_link_equals_offline(two_hosts: dict[str, str], t
     np.testing.assert_array_equal(unique, np.arange(N_STEPS + 1) * DT_NS)
     assert len(stamps_ns) - len(unique) < 50, f"{len(stamps_ns) - len(unique)} re-publishes: the link loses answers"
     offline = run_offline(params, "nr", duration_s=DURATION_S)
-    np.testing.assert_allclose(np.asarray(q)[first], offline.q_rad, rtol=0, atol=TOLERANCE_RAD)
+    np.testing.assert_array_equal(np.asarray(q)[first], offline.q_rad)  # float64 on the wire: bitwise
     assert np.max(np.abs(offline.q_rad[-1] - offline.q_rad[0])) > 1e-3, "the arm did not move"

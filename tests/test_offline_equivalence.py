@@ -4,8 +4,8 @@ The live stack (nine node processes, Fast DDS, the recorder) runs both modes for
 10 s experiment (the move and the settling); the offline engine then runs the exact parameter file
 each live run used (``<out>/<mode>/params.yaml``). Lockstep makes the live run deterministic, every
 value crosses the wire as a float64 and both engines step the same cores in the same order, so the
-states, the applied torques and the controllers' commands must be the same to TOLERANCE_RAD / _NM
-(``-s`` prints the largest differences).
+states, the applied torques and the controllers' commands must be bitwise the same (``-s`` prints
+the largest differences: 0 in every run so far).
 """
 from __future__ import annotations
 
@@ -22,8 +22,6 @@ from gpc_msgs_py.executables import resolve_executable
 pytestmark = pytest.mark.ros
 
 DURATION_S = 10.0
-TOLERANCE_RAD = 1e-12
-TOLERANCE_NM = 1e-9
 
 
 @pytest.fixture(scope="module")
@@ -58,9 +56,6 @@ def test_lockstep_equals_offline(live_runs: Path, mode: str) -> None:
         "u_nm": max(_command_difference(live.status[j], offline.status[j]) for j in offline.joint_names),
     }
     print(f"MEASURED live - offline, {mode}, {DURATION_S} s: {diffs}")
-    np.testing.assert_allclose(live.q_rad, offline.q_rad, rtol=0, atol=TOLERANCE_RAD)
-    np.testing.assert_allclose(live.qd_rad_s, offline.qd_rad_s, rtol=0, atol=TOLERANCE_RAD)
-    np.testing.assert_allclose(live.tau_nm[:-1], offline.tau_nm[:-1], rtol=0, atol=TOLERANCE_NM)
-    assert diffs["u_nm"] <= TOLERANCE_NM, diffs
+    assert diffs == {"q_rad": 0.0, "qd_rad_s": 0.0, "tau_nm": 0.0, "u_nm": 0.0}, diffs
     assert np.max(np.abs(live.q_rad[-1] - live.q_rad[0])) > 0.08, "the arm did not make the paper's move"
     assert np.max(np.abs(live.q_rad[-1] - live.q_desired_rad)) < 1e-10, "the live run did not settle"
