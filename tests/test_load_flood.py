@@ -6,11 +6,11 @@ nodes must reject (effort commands answering a stamp no state has; joint states 
 joint with a negative stamp), so that only the *load* can change the result. The run must:
 
 - complete all N steps (no stall);
-- equal the offline engine on the same parameter file to 1e-9 rad on every state up to the first
+- equal the offline engine on the same parameter file, bitwise, on every state up to the first
   command timeout the simulator announces (all of them when none is announced: lockstep is
   deterministic whatever the load). A flood beyond what a node can reject evicts real messages from
   its KEEP_LAST queue, and then the command-timeout policy (hold, brake) applies: from there on the
-  arm must not run away (within the clean run's excursion plus FLOOD_DEVIATION_BOUND_RAD), and every
+  arm must not run away (within FLOOD_DEVIATION_BOUND_RAD of the clean run), and every
   timeout counted must have been announced on ``/diagnostics`` — the figures are printed;
 - keep the simulator's peak RSS (``VmHWM``) below :data:`SIM_RSS_BOUND_MB`;
 - leave a bag that ``rosbags`` reads, with the right counts on the topics not flooded, and the
@@ -39,16 +39,16 @@ pytestmark = pytest.mark.ros
 DURATION_S = 1.0
 DT_S = 0.001
 N_STEPS = round(DURATION_S / DT_S)
-TOLERANCE_RAD = 1e-9
 SIM_RSS_BOUND_MB = 400.0
 """The simulator peaks near 150-200 MB in a clean run (rclpy, Fast DDS, Pinocchio, numpy); a flood
 buffered without bound (300,000 messages of ~150 B serialized, more as Python objects) would push it
 far past this."""
 MAX_ROGUE_MESSAGES = 300_000
 MAX_ROGUE_SECONDS = 60.0
-FLOOD_DEVIATION_BOUND_RAD = 0.05
-"""When a flood does cost commands: beyond the clean run's own excursion, the same run-away bound as
-the command-timeout tests (stepping.py)."""
+FLOOD_DEVIATION_BOUND_RAD = 0.1
+"""When a flood does cost commands, the largest departure from the clean run on any joint: about 2x
+the worst measured (0 .. 0.048 rad under the effort flood, 1e-6 .. 5.4e-3 rad under the state flood,
+README "Flood"), whatever the step of the first timeout."""
 MIN_REJECTED = 1000
 """The flood must visibly reach the receivers while they step, else the test proves nothing."""
 RECORDER_LOSS_MAX_FRACTION = 0.01
@@ -147,11 +147,10 @@ def test_flood_does_not_stall_or_corrupt_lockstep(topic: str, domain: int, tmp_p
     k_first = min(starts, default=N_STEPS)
     exact = unique // dt_ns <= k_first
     assert np.count_nonzero(exact) >= min(k_first + 1, N_STEPS + 1) - missing
-    np.testing.assert_allclose(bag["q"][first][exact], q_clean[exact], rtol=0, atol=TOLERANCE_RAD,
-                               err_msg=f"states up to the first timeout (step {k_first})")
-    excursion = np.max(np.abs(offline.q_rad - offline.q_rad[0]), axis=0)
+    np.testing.assert_array_equal(bag["q"][first][exact], q_clean[exact],
+                                  err_msg=f"states up to the first timeout (step {k_first})")
     per_joint = np.max(np.abs(bag["q"][first] - q_clean), axis=0)
-    assert np.all(per_joint <= excursion + FLOOD_DEVIATION_BOUND_RAD), (per_joint, excursion)
+    assert np.all(per_joint <= FLOOD_DEVIATION_BOUND_RAD), per_joint
 
     # 2. memory: the simulator's peak RSS stays bounded.
     sim_mb = run.peak_rss_kb["/puma_sim"] / 1024
