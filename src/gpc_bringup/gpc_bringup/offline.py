@@ -10,8 +10,8 @@ and six :class:`gpc_controller.controller.JointGPC` run in the order the lockste
 
 The parameters come from the same ROS parameter file the nodes read, resolved as rcl resolves it
 (:mod:`gpc_bringup.params_file`). Uses: tests, sweeps (``gpc_experiment --offline --sweep FILE``),
-and fast iteration. Lockstep ROS runs and offline runs of the same file agree to 1e-9 rad
-(``tests/test_offline_equivalence.py``).
+and fast iteration. Lockstep ROS runs and offline runs of the same file are bitwise equal over the
+whole 10 s experiment (``tests/test_offline_equivalence.py``).
 """
 from __future__ import annotations
 
