@@ -4,7 +4,6 @@ from __future__ import annotations
 import json
 import time
 
-import numpy as np
 
 from gpc_msgs_py.trajectory import ReferenceTrajectory
 from trajectory_publisher.profiles import PlanRequest, TrajectoryPlanner, load_joint_limits

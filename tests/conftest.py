@@ -1,7 +1,6 @@
 """Shared fixtures: isolated ROS domains, an rclpy context for the test process, node launching."""
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Sequence

@@ -7,7 +7,6 @@ prefix that still deserialises to an equal message — the exact CDR size — so
 """
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 from typing import Any
 

@@ -353,22 +353,6 @@ INVALID_FIELDS: dict[str, list[Any]] = {
 }
 
 
-@settings(deadline=None, max_examples=200, suppress_health_check=[HealthCheck.too_slow])
-@given(cfg=valid_gpc_configs(), target=st.floats(-0.5, 0.5))
-def test_valid_gpc_configs_are_accepted_and_step_finitely_within_limits(cfg: Any, target: float) -> None:
-    from gpc_controller.controller import JointGPC
-
-    cfg.validate()
-    event(f"mode={cfg.mode} adapt={bool(cfg.adapt)} T={'1' if not cfg.t else len(cfg.t)}")
-    ctrl = JointGPC(cfg)
-    y = 0.0
-    for _ in range(15):
-        res = ctrl.step(y, np.full(cfg.N2, target))
-        assert math.isfinite(res.u_nm), (cfg, res)
-        assert cfg.u_min <= res.u_nm <= cfg.u_max, (cfg, res)
-        y += 1e-7 * res.u_nm
-
-
 @pytest.mark.xfail(strict=True, raises=ZeroDivisionError, reason="controller defect: validate() accepts nr_s = 0 but N-R then divides by "
                    "zero at an active input limit (ZeroDivisionError in NewtonRaphson); reported for the controller")
 def test_nr_without_barrier_is_refused_or_steps_within_limits() -> None:

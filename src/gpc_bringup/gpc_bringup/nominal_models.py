@@ -25,7 +25,6 @@ from typing import Any
 import numpy as np
 import yaml
 
-from gpc_msgs_py.contract import JOINT_NAMES
 from gpc_bringup.params_file import ParamFileError, node_parameters
 from gpc_msgs_py.executables import share_file
 

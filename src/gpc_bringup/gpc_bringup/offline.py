@@ -16,7 +16,6 @@ whole 10 s experiment (``tests/test_offline_equivalence.py``).
 """
 from __future__ import annotations
 
-import copy
 import time
 from dataclasses import dataclass
 from pathlib import Path

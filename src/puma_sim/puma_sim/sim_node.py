@@ -27,6 +27,7 @@ running, the pending state is re-published with the reset content and answers mu
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 from typing import Any
