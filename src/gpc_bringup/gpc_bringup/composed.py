@@ -27,6 +27,9 @@ from typing import Any, Callable, Sequence
 from gpc_bringup.params_file import load_param_file
 from gpc_msgs_py.contract import (
     CLOCK_TOPIC,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_RUN_FAILED,
     DIAGNOSTICS_TOPIC,
     EFFORT_COMMANDS_TOPIC,
     FLANGE_POSE_TOPIC,
@@ -180,7 +183,9 @@ def run_composed(params_file: Path, *, gate_from_graph: bool = True, start_timeo
                  recorded_topics: Sequence[str] | None = None) -> int:
     """Build every node of the stack in this process, spin them on one EventsExecutor, close them.
 
-    Returns 0 when the simulator finished, 1 on a start failure, 130 on SIGINT/SIGTERM.
+    Returns the simulator node's ``exit_code`` when it finished (0, or
+    :data:`~gpc_msgs_py.contract.EXIT_RUN_INVALID` for a run it marked invalid), 1 on a start
+    failure, 130 on SIGINT/SIGTERM.
     """
     import rclpy
     from rclpy.experimental import EventsExecutor
@@ -228,11 +233,14 @@ def run_composed(params_file: Path, *, gate_from_graph: bool = True, start_timeo
         while not stop["flag"] and rclpy.ok() and not getattr(sim, "done", False):
             executor.spin_once(timeout_sec=0.05)
         if stop["flag"]:
-            code = 130
+            code = EXIT_INTERRUPTED
+        else:
+            # The simulator's own verdict (EXIT_RUN_INVALID for a run it marked invalid) is the process's.
+            code = int(getattr(sim, "exit_code", EXIT_OK) or EXIT_OK)
         print(f"[composed] spun {time.monotonic() - t0:.2f} s wall, sim done={getattr(sim, 'done', False)}", flush=True)
     except StackStartError as exc:
         print(f"[composed] {exc}", file=sys.stderr, flush=True)
-        code = 1
+        code = EXIT_RUN_FAILED
     finally:
         for n in reversed(nodes):
             close = getattr(n, "close", None)

@@ -67,7 +67,15 @@ from gpc_bringup.composed import (
     wait_for,
 )
 from gpc_bringup.supervisor import ManagedProcess, describe_exit, reserve_domain, stop_all
-from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC
+from gpc_bringup.monitor import (  # noqa: F401  (re-exported)
+    ProgressMonitor, SimProgress, diag_timing, parse_sim_diagnostics, sim_log_timing,
+)
+from gpc_bringup.supervise import (  # noqa: F401  (re-exported)
+    GraphWatch, Interrupted, RunContext, RunFailed, RunInvalid, RunResult, StopFlag, failure_text, note_death,
+    summary, supervise,
+)
+from gpc_bringup import supervise as _supervision
+from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC, EXIT_RUN_INVALID, JOINT_STATES_TOPIC
 
 EXIT_OK = 0
 EXIT_RUN_FAILED = 1
@@ -85,14 +93,6 @@ NODE_EXECUTABLES: dict[str, tuple[str, str]] = {
 
 class ExperimentConfigError(ValueError):
     """The configuration file or the command line cannot describe a run."""
-
-
-class RunFailed(RuntimeError):
-    """A run stopped before the simulator finished; the message names the node and why."""
-
-
-class Interrupted(RuntimeError):
-    """The user pressed Ctrl-C (or the launcher got SIGTERM)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -218,211 +218,8 @@ def prepare_out(out: Path, modes: Sequence[str]) -> Path | None:
 
 
 # --------------------------------------------------------------------------------------------
-# progress
-
-
-@dataclass
-class SimProgress:
-    """The simulator's latest 1 Hz report."""
-
-    sim_time_s: float = 0.0
-    steps: int = 0
-    wall: float = 0.0
-    first_step_wall: float | None = None
-    reports: int = 0
-    values: dict[str, str] = field(default_factory=dict)
-
-
-def parse_sim_diagnostics(msg: Any, status_name: str = SIM_NODE) -> dict[str, str] | None:
-    """Key/values of the simulator's main status (name ``puma_sim``) in a DiagnosticArray, else ``None``."""
-    for status in msg.status:
-        if status.name == status_name:
-            return {kv.key: kv.value for kv in status.values}
-    return None
-
-
-def _num(values: dict[str, str], key: str) -> float | None:
-    try:
-        return float(values[key])
-    except (KeyError, ValueError):
-        return None
-
-
-class ProgressMonitor:
-    """A tiny rclpy node of the launcher: ``/diagnostics`` at 1 Hz only, never a per-step callback."""
-
-    def __init__(self, domain_id: int, duration_s: float | None) -> None:
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.context import Context
-        from rclpy.experimental import EventsExecutor
-        from rclpy.signals import SignalHandlerOptions
-
-        from gpc_msgs_py.qos import STATUS_QOS
-
-        self.context = Context()
-        rclpy.init(args=[], context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("gpc_experiment", context=self.context, start_parameter_services=False,
-                                      enable_rosout=False)
-        self.executor = EventsExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.duration_s = duration_s
-        self.progress = SimProgress()
-        self._last_print = 0.0
-        self._tty = sys.stderr.isatty()
-        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diag, STATUS_QOS)
-
-    def reset(self, duration_s: float | None) -> None:
-        self.duration_s = duration_s
-        self.progress = SimProgress()
-
-    def _on_diag(self, msg: Any) -> None:
-        values = parse_sim_diagnostics(msg)
-        if values is None:
-            return
-        now = time.monotonic()
-        p = self.progress
-        stamp_ns = _num(values, "state_stamp_ns")
-        steps = _num(values, "steps")
-        prev_t, prev_wall = p.sim_time_s, p.wall
-        p.values = values
-        p.reports += 1
-        if stamp_ns is not None:
-            p.sim_time_s = stamp_ns * 1e-9
-        if steps is not None:
-            p.steps = int(steps)
-        if p.first_step_wall is None and (values.get("started") == "1" or p.steps > 0):
-            p.first_step_wall = now
-        p.wall = now
-        rtf = (p.sim_time_s - prev_t) / (now - prev_wall) if prev_wall and now > prev_wall else float("nan")
-        self._show(rtf)
-
-    def _show(self, rtf_now: float) -> None:
-        p = self.progress
-        if p.first_step_wall is None:
-            line = "waiting for the start gate (state 0 not published yet)"
-        else:
-            elapsed = max(p.wall - p.first_step_wall, 1e-9)
-            rtf = p.sim_time_s / elapsed if p.sim_time_s > 0 else float("nan")
-            eta = ""
-            if self.duration_s and rtf > 0 and math.isfinite(rtf):
-                eta = f"  ETA {max(self.duration_s - p.sim_time_s, 0.0) / rtf:5.1f} s"
-            total = f"/{self.duration_s:g}" if self.duration_s else ""
-            line = (f"sim t = {p.sim_time_s:7.3f}{total} s  steps {p.steps:6d}  RTF {rtf_now:5.2f} "
-                    f"(mean {rtf:5.2f}){eta}")
-            if p.values.get("timed_out"):
-                line += f"  TIMED OUT: {p.values['timed_out']}"
-        now = time.monotonic()
-        if self._tty:
-            print("\r  " + line.ljust(78), end="", file=sys.stderr, flush=True)
-        elif now - self._last_print >= 5.0:
-            print("  " + line, file=sys.stderr, flush=True)
-            self._last_print = now
-
-    def end_line(self) -> None:
-        if self._tty:
-            print(file=sys.stderr, flush=True)
-
-    def spin(self, timeout_s: float) -> None:
-        self.executor.spin_once(timeout_sec=timeout_s)
-
-    def close(self) -> None:
-        self.executor.remove_node(self.node)
-        self.node.destroy_node()
-        self.context.try_shutdown()
-
-
-# --------------------------------------------------------------------------------------------
-# one run
-
-
-@dataclass
-class RunResult:
-    """Timing and outcome of one run."""
-
-    mode: str
-    layout: str
-    run_dir: str
-    bag_dir: str
-    sim_time_s: float
-    wall_s: float
-    stepping_wall_s: float
-    rtf: float
-    rtf_source: str
-    gate: list[str]
-
-
-_LOG_LINE = re.compile(r"\[(?:INFO|WARN|WARNING)\] \[(\d+\.\d+)\] \[(?:[\w.]*\.)?puma_sim\]: (.*)")
-_FINISHED = re.compile(r"finished (\d+) steps \(([-+\d.eE]+) s simulated\)")
-
-
-def sim_log_timing(log_path: Path, start_settle_s: float) -> tuple[float, float] | None:
-    """(simulated s, wall s of stepping) from the simulator's own log lines.
-
-    ROS log stamps are wall-clock time even under ``use_sim_time`` (the recorder's log times are
-    not: they follow ``/clock``). Stepping starts ``start_settle`` after "start gate open" and ends
-    at "finished N steps (T s simulated)".
-    """
-    try:
-        text = log_path.read_text(errors="replace")
-    except FileNotFoundError:
-        return None
-    opened = finished = None
-    sim_s = 0.0
-    for match in _LOG_LINE.finditer(text):
-        stamp, message = float(match.group(1)), match.group(2)
-        if message.startswith("start gate open") and opened is None:
-            opened = stamp
-        elif (m := _FINISHED.match(message)) is not None:
-            finished, sim_s = stamp, float(m.group(2))
-    if opened is None or finished is None or finished <= opened + start_settle_s:
-        return None
-    return sim_s, finished - opened - start_settle_s
-
-
-class StopFlag:
-    """Set by SIGINT/SIGTERM; the launcher polls it (the children run in their own sessions)."""
-
-    def __init__(self) -> None:
-        self.set = False
-        self.signum = 0
-
-    @contextlib.contextmanager
-    def installed(self) -> Iterator["StopFlag"]:
-        def _handler(signum: int, _frame: object) -> None:
-            self.set, self.signum = True, signum
-
-        old = {s: signal.signal(s, _handler) for s in (signal.SIGINT, signal.SIGTERM)}
-        try:
-            yield self
-        finally:
-            for s, h in old.items():
-                signal.signal(s, h)
-
-
-@dataclass
-class RunContext:
-    """What every run of one launcher invocation shares."""
-
-    config: dict[str, Any]
-    out: Path
-    env: dict[str, str]
-    domain_id: int
-    monitor: ProgressMonitor
-    stop: StopFlag
-    duration_s: float | None
-    realtime: bool
-    composed: bool
-    start_timeout_s: float
-    stall_timeout_s: float
-    grace_s: float
-
-
-def _failure(p: ManagedProcess, what: str) -> str:
-    tail = p.tail(20)
-    return (f"node {p.fqn or p.name} {what} ({describe_exit(p.poll())}); log {p.log_path}"
-            + (":\n    " + tail.replace("\n", "\n    ") if tail else " (empty)"))
+# one run (the monitor, the supervision loop and the graph guard are in gpc_bringup.monitor,
+# gpc_bringup.supervise and gpc_bringup.graph_guard; re-exported here)
 
 
 def _node_process(fqn: str, params: Path, log_dir: Path) -> ManagedProcess:
@@ -434,7 +231,11 @@ def _node_process(fqn: str, params: Path, log_dir: Path) -> ManagedProcess:
 
 
 def run_one(ctx: RunContext, mode: str) -> RunResult:
-    """Run the stack once in ``mode``; raise :class:`RunFailed` or :class:`Interrupted` on a fault."""
+    """Run the stack once in ``mode``.
+
+    Raises :class:`RunFailed` (exit 1), :class:`RunInvalid` (exit 3) or :class:`Interrupted`; the
+    nodes are stopped (recorder last, so the bag is closed) before any of them propagates.
+    """
     run_dir = ctx.out / mode
     bag_dir, log_dir, params = run_dir / "bag", run_dir / "logs", run_dir / "params.yaml"
     if bag_dir.exists():
@@ -445,122 +246,108 @@ def run_one(ctx: RunContext, mode: str) -> RunResult:
     topics = recorded_topics(doc)
     env = dict(ctx.env, ROS_LOG_DIR=str(log_dir / "ros"), ROS_HOME=str(log_dir / "ros"))
     ctx.monitor.reset(duration)
+    watch = GraphWatch(ctx)
+    watch.before_start()
     t_start = time.monotonic()
-
-    if ctx.composed:
-        cmd = [sys.executable, "-m", "gpc_bringup.composed", str(params), "--start-timeout", str(ctx.start_timeout_s)]
-        if topics:
-            cmd += ["--topics", *topics]
-        procs = [ManagedProcess("composed", cmd, log_dir / "composed.log", fqn="composed")]
-        sim_proc, others, gate = procs[0], [], ["(computed in the composed process)"]
-        procs[0].start(env)
-        _write_pids(run_dir, procs)
-        print(f"[{mode}] composed stack started (pid {procs[0].pid}), log {procs[0].log_path}", file=sys.stderr)
-        groups: list[list[ManagedProcess]] = [procs]
-    else:
-        recorder = _node_process(RECORDER_NODE, params, log_dir)
-        traj = _node_process(TRAJECTORY_NODE, params, log_dir)
-        ctrls = [_node_process(n, params, log_dir) for n in CONTROLLER_NODES]
-        sim_proc = _node_process(SIM_NODE, params, log_dir)
-        others = [recorder, traj, *ctrls]
-        groups = [[sim_proc], [traj, *ctrls], [recorder]]
-        for p in others:
-            p.start(env)
-        _write_pids(run_dir, others)
-        print(f"[{mode}] started {len(others)} nodes; waiting for the graph", file=sys.stderr, flush=True)
-
-        def dead() -> str | None:
-            if ctx.stop.set:
-                raise Interrupted("interrupted while starting")
-            for p in others:
-                if p.poll() is not None:
-                    return _failure(p, "exited during start-up")
-            return None
-
-        try:
-            wait_for(lambda: check_ready(ctx.monitor.node, CONTROLLER_NODES, RECORDER_NODE, topics).ready,
-                     ctx.start_timeout_s, lambda: ctx.monitor.spin(0.05),
-                     lambda: ", ".join(check_ready(ctx.monitor.node, CONTROLLER_NODES, RECORDER_NODE, topics).missing),
-                     dead)
-        except (StackStartError, Interrupted) as exc:
-            stop_all(groups, ctx.grace_s)
-            if isinstance(exc, Interrupted):
-                raise
-            raise RunFailed(f"[{mode}] start failed: {exc}") from None
-        gate = compute_gate(ctx.monitor.node, RECORDER_NODE, topics, sim_topics(ctx.config))
-        write_params(derive_params(ctx.config, mode, bag_dir=bag_dir, duration_s=ctx.duration_s,
-                                   realtime=ctx.realtime, gate=gate), params)
-        sim_proc.start(env)
-        _write_pids(run_dir, [*others, sim_proc])
-        print(f"[{mode}] graph ready after {time.monotonic() - t_start:.1f} s; simulator started, gate {gate}",
-              file=sys.stderr, flush=True)
-
-    all_procs = [p for g in groups for p in g]
+    groups: list[list[ManagedProcess]] = []
     try:
-        _supervise(ctx, mode, sim_proc, others)
-    except (RunFailed, Interrupted):
+        if ctx.composed:
+            cmd = [sys.executable, "-m", "gpc_bringup.composed", str(params), "--start-timeout",
+                   str(ctx.start_timeout_s)]
+            if topics:
+                cmd += ["--topics", *topics]
+            sim_proc = ManagedProcess("composed", cmd, log_dir / "composed.log", fqn="composed")
+            others: list[ManagedProcess] = []
+            gate = ["(computed in the composed process)"]
+            groups = [[sim_proc]]
+            sim_proc.start(env)
+            _write_pids(run_dir, [sim_proc])
+            print(f"[{mode}] composed stack started (pid {sim_proc.pid}), log {sim_proc.log_path}", file=sys.stderr)
+        else:
+            recorder = _node_process(RECORDER_NODE, params, log_dir)
+            traj = _node_process(TRAJECTORY_NODE, params, log_dir)
+            ctrls = [_node_process(n, params, log_dir) for n in CONTROLLER_NODES]
+            sim_proc = _node_process(SIM_NODE, params, log_dir)
+            others = [recorder, traj, *ctrls]
+            groups = [[sim_proc], [traj, *ctrls], [recorder]]
+            for p in others:
+                p.start(env)
+            _write_pids(run_dir, others)
+            print(f"[{mode}] started {len(others)} nodes; waiting for the graph", file=sys.stderr, flush=True)
+
+            def dead() -> str | None:
+                if ctx.stop.set:
+                    raise Interrupted("interrupted while starting")
+                for p in others:
+                    if p.poll() is not None:
+                        return failure_text(p, "exited during start-up")
+                watch.poll()
+                return None
+
+            def missing() -> str:
+                return ", ".join(check_ready(ctx.monitor.node, CONTROLLER_NODES, RECORDER_NODE, topics).missing)
+
+            try:
+                wait_for(lambda: check_ready(ctx.monitor.node, CONTROLLER_NODES, RECORDER_NODE, topics).ready,
+                         ctx.start_timeout_s, lambda: ctx.monitor.spin(0.05), missing, dead)
+            except StackStartError as exc:
+                raise RunFailed(f"[{mode}] start failed: {exc}") from None
+            gate = compute_gate(ctx.monitor.node, RECORDER_NODE, topics, sim_topics(ctx.config))
+            write_params(derive_params(ctx.config, mode, bag_dir=bag_dir, duration_s=ctx.duration_s,
+                                       realtime=ctx.realtime, gate=gate), params)
+            sim_proc.start(env)
+            _write_pids(run_dir, [*others, sim_proc])
+            print(f"[{mode}] graph ready after {time.monotonic() - t_start:.1f} s; simulator started, gate {gate}",
+                  file=sys.stderr, flush=True)
+        final = supervise(ctx, mode, sim_proc, others, watch, env)
+    except BaseException as exc:
         ctx.monitor.end_line()
-        stop_all(groups, ctx.grace_s)
+        _stop(ctx, groups)
+        if isinstance(exc, RunInvalid) and not str(exc).startswith(f"[{mode}]"):
+            raise RunInvalid(f"[{mode}] {exc}") from None
         raise
     ctx.monitor.end_line()
     t_sim_end = sim_proc.ended_at or time.monotonic()
-    stop_all(groups, ctx.grace_s)
+    _stop(ctx, groups)
     wall = t_sim_end - t_start
-    bad_close = [p for p in all_procs if p.fqn in (RECORDER_NODE, "composed") and p.poll() not in (0, None)]
+    bad_close = [p for g in groups for p in g if p.fqn in (RECORDER_NODE, "composed") and p.poll() not in (0, None)]
     if bad_close:
-        raise RunFailed(_failure(bad_close[0], "did not close cleanly"))
+        raise RunFailed(failure_text(bad_close[0], "did not close cleanly"))
     if not (bag_dir / "metadata.yaml").is_file():
         raise RunFailed(f"[{mode}] the recorder left no closed bag in {bag_dir} (no metadata.yaml)")
-    settle = _lookup(ctx.config, SIM_NODE, "start_settle")
-    timing = sim_log_timing(sim_proc.log_path, float(settle) if settle is not None else 0.2)
     prog = ctx.monitor.progress
+    timing, source = diag_timing(final), "simulator /diagnostics"
+    if timing is None:
+        settle = _lookup(ctx.config, SIM_NODE, "start_settle")
+        timing = sim_log_timing(sim_proc.log_path, float(settle) if settle is not None else 0.2)
+        source = "simulator log: gate open + start_settle .. finished"
     if timing is not None:
-        sim_s, step_wall, source = timing[0], timing[1], "simulator log: gate open + start_settle .. finished"
+        sim_s, step_wall = timing
     else:
-        sim_s = prog.sim_time_s
-        step_wall = t_sim_end - (prog.first_step_wall or t_start)
-        source = "simulator /diagnostics"
+        sim_s, step_wall = prog.sim_time_s, t_sim_end - (prog.first_step_wall or t_start)
+        source = "launcher: first and last /diagnostics received"
     rtf = sim_s / step_wall if step_wall > 0 else float("nan")
     result = RunResult(mode=mode, layout="composed" if ctx.composed else "processes", run_dir=str(run_dir),
                        bag_dir=str(bag_dir), sim_time_s=sim_s, wall_s=wall, stepping_wall_s=step_wall, rtf=rtf,
-                       rtf_source=source, gate=list(gate))
+                       rtf_source=source, gate=list(gate),
+                       respawns={p.fqn: p.respawns for p in others if p.respawns},
+                       sim_status=summary(final))
     print(f"[{mode}] done: {sim_s:.3f} s simulated in {step_wall:.2f} s of stepping (RTF {rtf:.2f}), "
           f"{wall:.1f} s wall in all; bag {bag_dir}", file=sys.stderr, flush=True)
     return result
 
 
+def _stop(ctx: RunContext, groups: Sequence[Sequence[ManagedProcess]]) -> None:
+    stop_all(groups, ctx.grace_s)
+    for p in (p for g in groups for p in g):
+        code = p.poll()
+        if code is not None and code < 0:
+            note_death(ctx, p)
+
+
 def _write_pids(run_dir: Path, procs: Sequence[ManagedProcess]) -> None:
     (run_dir / "processes.json").write_text(json.dumps(
         {p.fqn or p.name: {"pid": p.pid, "argv": p.argv, "log": str(p.log_path)} for p in procs}, indent=2) + "\n")
-
-
-def _supervise(ctx: RunContext, mode: str, sim: ManagedProcess, others: Sequence[ManagedProcess]) -> None:
-    last_change = time.monotonic()
-    last_seen = (-1, -1.0)
-    while True:
-        ctx.monitor.spin(0.1)
-        if ctx.stop.set:
-            raise Interrupted(f"[{mode}] interrupted ({signal.Signals(ctx.stop.signum).name})")
-        for p in others:
-            if p.poll() is not None:
-                raise RunFailed(f"[{mode}] " + _failure(p, "died before the simulator finished"))
-        code = sim.poll()
-        if code is not None:
-            if code == 0:
-                return
-            raise RunFailed(f"[{mode}] " + _failure(sim, "failed"))
-        prog = ctx.monitor.progress
-        seen = (prog.steps, prog.sim_time_s)
-        now = time.monotonic()
-        if seen != last_seen:
-            last_seen, last_change = seen, now
-        elif prog.first_step_wall is not None and now - last_change > ctx.stall_timeout_s:
-            raise RunFailed(f"[{mode}] the simulation stalled: no progress for {ctx.stall_timeout_s:g} s at "
-                            f"sim t = {prog.sim_time_s:.3f} s (step {prog.steps}); logs in {sim.log_path.parent}")
-        elif prog.first_step_wall is None and now - last_change > ctx.start_timeout_s:
-            raise RunFailed(f"[{mode}] the simulator did not start stepping within {ctx.start_timeout_s:g} s "
-                            f"(start gate not met?); log {sim.log_path}")
-
 
 # --------------------------------------------------------------------------------------------
 # command line
@@ -589,6 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grace", type=float, default=10.0, metavar="S",
                    help="seconds a node has to stop after SIGINT before SIGKILL (default 10)")
     p.add_argument("--no-report", action="store_true", help="skip the report (bags only)")
+    _supervision.add_arguments(p)
     return p
 
 
@@ -607,6 +395,8 @@ def _validate(args: argparse.Namespace) -> None:
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):
             raise ExperimentConfigError(f"--{name.replace('_', '-')}={v} must be positive")
+    for problem in _supervision.check_arguments(args):
+        raise ExperimentConfigError(problem)
 
 
 def _default_config() -> Path:
@@ -672,7 +462,9 @@ def run_live(args: argparse.Namespace, config_path: Sequence[Path], doc: dict[st
               file=sys.stderr, flush=True)
         ctx = RunContext(config=doc, out=args.out, env=env, domain_id=domain, monitor=monitor, stop=stop,
                          duration_s=args.duration, realtime=args.realtime, composed=args.composed,
-                         start_timeout_s=args.start_timeout, stall_timeout_s=args.stall_timeout, grace_s=args.grace)
+                         start_timeout_s=args.start_timeout, stall_timeout_s=args.stall_timeout, grace_s=args.grace,
+                         respawn_max=args.respawn_max, respawn_delay_s=args.respawn_delay,
+                         max_uncontrolled_s=args.max_uncontrolled)
         results: list[RunResult] = []
         try:
             for mode in modes:
@@ -681,6 +473,11 @@ def run_live(args: argparse.Namespace, config_path: Sequence[Path], doc: dict[st
             print(f"gpc_experiment: run failed: {exc}", file=sys.stderr, flush=True)
             print(f"gpc_experiment: what was recorded is kept in {args.out}", file=sys.stderr)
             return EXIT_RUN_FAILED
+        except RunInvalid as exc:
+            print(f"gpc_experiment: {exc}", file=sys.stderr, flush=True)
+            print(f"gpc_experiment: nodes stopped, bags closed; what was recorded is kept in {args.out}",
+                  file=sys.stderr)
+            return EXIT_RUN_INVALID
         except Interrupted as exc:
             print(f"\ngpc_experiment: {exc}; nodes stopped, bags closed, outputs kept in {args.out}",
                   file=sys.stderr, flush=True)

@@ -114,13 +114,19 @@ class ManagedProcess:
     proc: subprocess.Popen[bytes] | None = None
     started_at: float = 0.0
     ended_at: float | None = None
+    respawns: int = 0
     _log: IO[bytes] | None = field(default=None, repr=False)
 
-    def start(self, env: dict[str, str]) -> None:
-        """Start the process (new session, output to :attr:`log_path`, dies with the launcher)."""
+    def start(self, env: dict[str, str], *, append: bool = False) -> None:
+        """Start the process (new session, output to :attr:`log_path`, dies with the launcher).
+
+        ``append`` keeps the log's earlier content (a respawn), else the log is started afresh.
+        """
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        self._log = open(self.log_path, "wb")
+        self.close_log()
+        self._log = open(self.log_path, "ab" if append else "wb")
         self.started_at = time.monotonic()
+        self.ended_at = None
         self.proc = subprocess.Popen(
             self.argv, env=env, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT,
             start_new_session=True, preexec_fn=_die_with_parent,
@@ -149,6 +155,15 @@ class ManagedProcess:
             assert self.proc is not None
             with contextlib.suppress(ProcessLookupError):
                 self.proc.send_signal(sig)
+
+    def respawn(self, env: dict[str, str], note: str) -> None:
+        """Start the same command line again after the process ended; its log gets ``note`` and then the new output."""
+        if self.alive():
+            raise RuntimeError(f"{self.fqn or self.name} (pid {self.pid}) still runs")
+        self.respawns += 1
+        with open(self.log_path, "ab") as fh:
+            fh.write(f"\n--- {note} ---\n".encode())
+        self.start(env, append=True)
 
     def tail(self, lines: int = 20) -> str:
         """The last ``lines`` lines of the log."""
