@@ -247,10 +247,10 @@ def run_one(ctx: RunContext, mode: str) -> RunResult:
     env = dict(ctx.env, ROS_LOG_DIR=str(log_dir / "ros"), ROS_HOME=str(log_dir / "ros"))
     ctx.monitor.reset(duration)
     watch = GraphWatch(ctx)
-    watch.before_start()
     t_start = time.monotonic()
     groups: list[list[ManagedProcess]] = []
     try:
+        watch.before_start()
         if ctx.composed:
             cmd = [sys.executable, "-m", "gpc_bringup.composed", str(params), "--start-timeout",
                    str(ctx.start_timeout_s)]

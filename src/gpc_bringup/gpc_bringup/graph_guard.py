@@ -58,7 +58,9 @@ class Intrusion:
 
     def __str__(self) -> str:
         if self.kind == "name":
-            return f"{self.count} node(s) named {self.node} on the graph, {self.own} of them the run's"
+            if self.own == 0:
+                return f"node {self.node} is already running ({self.count} on the graph, none of them the run's)"
+            return f"{self.count} nodes are named {self.node}, only {self.own} of them the run's"
         verb = "publishes" if self.kind == "publisher" else "subscribes to"
         return (f"node {self.node} {verb} {self.topic} ({self.count} {self.kind}s, "
                 f"the run's nodes make {self.own})")
