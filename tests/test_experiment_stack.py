@@ -7,6 +7,8 @@ each run near 10-20 s of wall time on 2 cores.
 from __future__ import annotations
 
 import json
+import os
+import re
 import signal
 import subprocess
 from pathlib import Path
@@ -14,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gpc_msgs_py.contract import JOINT_NAMES
+from gpc_bringup.offline import run_offline
+from gpc_msgs_py.contract import EXIT_INTERRUPTED, EXIT_RUN_FAILED, JOINT_NAMES
 from gpc_msgs_py.executables import resolve_executable
 from rostest_utils import wait_until
 
@@ -22,9 +25,10 @@ pytestmark = pytest.mark.ros
 
 DURATION_S = 1.0
 DT_S = 0.001
-TRACK_TOL_RAD = 5e-3
-"""Max |q_ref - q| over the run, per joint: the offline engine tracks to ~1e-7 rad; the bound only
-catches a loop that lost states or commands, or a controller that does not track."""
+TRACK_TOL_RAD = 4e-5
+"""Max |q_ref - q| over the 1 s run, per joint: 3.9e-6 rad (N-R) and 2.8e-6 rad (RLS) achieved; ~10x."""
+EQUAL_TOL_RAD = 1e-12
+"""Lockstep is deterministic: every state of the live run equals the offline engine's on the run's parameter file."""
 
 
 @pytest.fixture(scope="module")
@@ -99,6 +103,9 @@ def check_run(out: Path, mode: str, layout: str) -> None:
     for joint in JOINT_NAMES:
         assert answered[joint] >= set(range(n_steps)), f"{joint}: {n_steps - len(answered[joint])} commands missing"
     assert np.max(np.abs(q[-1] - q[0])) > 1e-3, "the arm did not move"
+    offline = run_offline(out / mode / "params.yaml", mode, duration_s=DURATION_S)
+    print(f"{mode} {layout}: max |live - offline| = {np.max(np.abs(q[first] - offline.q_rad)):.3g} rad")
+    np.testing.assert_allclose(q[first], offline.q_rad, rtol=0, atol=EQUAL_TOL_RAD)
 
     report = json.loads((out / "report.json").read_text())
     assert (out / "report.md").read_text().strip()
@@ -108,8 +115,10 @@ def check_run(out: Path, mode: str, layout: str) -> None:
         assert run["joints"][joint]["track_max_run_rad"] < TRACK_TOL_RAD, (joint, run["joints"][joint])
     timing = report["extra"]["timing"][mode]
     assert timing["layout"] == layout
-    assert timing["rtf"] > 0 and timing["wall_s"] > 0
     np.testing.assert_allclose(timing["sim_time_s"], DURATION_S, atol=2 * DT_S)
+    np.testing.assert_allclose(timing["rtf"], timing["sim_time_s"] / timing["stepping_wall_s"], rtol=1e-12)
+    assert timing["stepping_wall_s"] < timing["wall_s"]
+    assert timing["respawns"] == {}
     params = (out / mode / "params.yaml").read_text()
     assert f"mode: {mode}" in params
     if layout == "processes":  # composed mode computes its start gate in-process
@@ -124,6 +133,10 @@ def test_short_lockstep_run_processes(exe: Path, tmp_path: Path) -> None:
     assert code == 0, text
     check_run(out, "nr", "processes")
     assert "paper nr" in text  # the summary table was printed
+    # not a terminal: plain progress lines, the first at the simulator's first report
+    body = text[text.index("graph ready"):text.index("[nr] done")]
+    assert re.search(r"\n  sim t =\s+\d\.\d{3}/1 s\s+steps\s+\d+\s+RTF", body), body
+    assert "\r" not in body
     logs = sorted(p.name for p in (out / "nr" / "logs").glob("*.log"))
     assert logs == sorted(["puma_sim.log", "trajectory_publisher.log", "mcap_recorder.log",
                            *(f"gpc_{j}.log" for j in JOINT_NAMES)])
@@ -153,23 +166,38 @@ def assert_nothing_left_running(pids: dict) -> None:
 
 def test_killed_node_stops_the_run_and_is_named(exe: Path, tmp_path: Path) -> None:
     out = tmp_path / "exp"
-    proc, log = launch(exe, out, "--mode", "nr", "--duration", "30")
+    proc, log = launch(exe, out, "--mode", "nr", "--duration", "30", "--respawn-max", "0")
     try:
         pids = _wait_for_stepping(proc, log, out)
-        victim = pids["/gpc/joint3"]["pid"]
-        import os
-
-        os.kill(victim, signal.SIGKILL)
+        os.kill(pids["/gpc/joint3"]["pid"], signal.SIGKILL)
         code = finish(proc, 60.0)
     finally:
         if proc.poll() is None:
             proc.kill()
     text = log.read_text(errors="replace")
-    assert code == 1, text
+    assert code == EXIT_RUN_FAILED, text
     assert "node /gpc/joint3 died before the simulator finished (killed by SIGKILL)" in text
     assert str(out / "nr" / "logs" / "gpc_joint3.log") in text
     assert (out / "nr" / "bag" / "metadata.yaml").is_file(), "the recorder was not stopped cleanly"
     assert not (out / "report.json").exists()
+    assert_nothing_left_running(pids)
+
+
+def test_killed_simulator_fails_the_run(exe: Path, tmp_path: Path) -> None:
+    # the simulator is never respawned: its state is the run
+    out = tmp_path / "exp"
+    proc, log = launch(exe, out, "--mode", "nr", "--duration", "30")
+    try:
+        pids = _wait_for_stepping(proc, log, out)
+        os.kill(pids["/puma_sim"]["pid"], signal.SIGKILL)
+        code = finish(proc, 60.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    text = log.read_text(errors="replace")
+    assert code == EXIT_RUN_FAILED, text
+    assert "node /puma_sim failed (killed by SIGKILL)" in text
+    assert (out / "nr" / "bag" / "metadata.yaml").is_file(), "the recorder was not stopped cleanly"
     assert_nothing_left_running(pids)
 
 
@@ -184,7 +212,7 @@ def test_ctrl_c_stops_cleanly(exe: Path, tmp_path: Path) -> None:
         if proc.poll() is None:
             proc.kill()
     text = log.read_text(errors="replace")
-    assert code == 130, text
+    assert code == EXIT_INTERRUPTED, text
     assert "interrupted" in text
     assert (out / "nr" / "bag" / "metadata.yaml").is_file()
     assert_nothing_left_running(pids)
