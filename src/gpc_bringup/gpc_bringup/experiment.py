@@ -11,16 +11,22 @@ Per mode (``--mode nr|rls|both``; both = two full runs one after the other) it
    ``OUT/<mode>/logs/<node>.log``;
 3. once the graph shows every controller and the recorder connected, starts the simulator with a
    start gate computed from the graph (:mod:`gpc_bringup.composed`), so that state 0 reaches all;
-4. shows simulated time, real-time factor and ETA from the simulator's 1 Hz ``/diagnostics``;
+4. shows simulated time, real-time factor, ETA and the simulator's non-zero fault counters from
+   its 1 Hz ``/diagnostics`` (:mod:`gpc_bringup.monitor`), and supervises the run
+   (:mod:`gpc_bringup.supervise`: respawns, intruders in the domain, joints without control);
 5. when the simulator exits (after ``duration``) stops the rest with SIGINT, recorder last, so the
    bag ``OUT/<mode>/bag/`` is closed.
 
 Then it builds ``OUT/report.md`` and ``OUT/report.json`` from the bags (run timing under
 ``extra.timing``) and prints the summary table.
 
-A node that dies before the simulator finishes stops the run: the launcher names it, prints its exit
-status and the tail of its log, stops the others (the bag is closed) and exits 1. Ctrl-C stops
-everything the same way and exits 130. Usage or configuration errors exit 2.
+A dead controller or trajectory publisher is respawned (``--respawn-max``, ``--respawn-delay``).
+Any other node that dies before the simulator finishes, or one dying beyond its respawns, stops the
+run: the launcher names it, prints its exit status and the tail of its log, stops the others (the
+bag is closed) and exits 1. A run the simulator marks invalid, a joint without control beyond
+``--max-uncontrolled``, or an intruder in the ROS domain stops the same way with exit 3 and a
+one-line reason. Ctrl-C stops everything the same way and exits 130. Usage or configuration errors
+exit 2.
 
 Re-using ``--out``: an earlier run's ``OUT/<mode>`` directories and report files are moved aside
 to ``OUT/previous-<YYYYmmdd-HHMMSS>/`` (printed), never overwritten or deleted.
@@ -41,14 +47,12 @@ import copy
 import json
 import math
 import os
-import re
 import shutil
-import signal
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Sequence
 
 import yaml
 
@@ -66,7 +70,7 @@ from gpc_bringup.composed import (
     node_cli_args,
     wait_for,
 )
-from gpc_bringup.supervisor import ManagedProcess, describe_exit, reserve_domain, stop_all
+from gpc_bringup.supervisor import ManagedProcess, reserve_domain, stop_all
 from gpc_bringup.monitor import (  # noqa: F401  (re-exported)
     ProgressMonitor, SimProgress, diag_timing, parse_sim_diagnostics, sim_log_timing,
 )
@@ -75,12 +79,13 @@ from gpc_bringup.supervise import (  # noqa: F401  (re-exported)
     summary, supervise,
 )
 from gpc_bringup import supervise as _supervision
-from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC, EXIT_RUN_INVALID, JOINT_STATES_TOPIC
+from gpc_msgs_py import contract
+from gpc_msgs_py.contract import EXIT_RUN_INVALID
 
-EXIT_OK = 0
-EXIT_RUN_FAILED = 1
-EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
+EXIT_OK = contract.EXIT_OK
+EXIT_RUN_FAILED = contract.EXIT_RUN_FAILED
+EXIT_USAGE = contract.EXIT_CONFIG_ERROR
+EXIT_INTERRUPTED = contract.EXIT_INTERRUPTED
 MODES: tuple[str, ...] = ("nr", "rls")
 CONTROLLER_PACKAGE = ("gpc_controller", "gpc_node")
 NODE_EXECUTABLES: dict[str, tuple[str, str]] = {
