@@ -214,6 +214,7 @@ def test_two_experiments_in_one_domain(exe: Path, tmp_path: Path, ros_domain: in
             if p.poll() is None:
                 p.kill()
     texts = [text_of(log) for _p, log in runs]
+    print(f"two experiments in domain {ros_domain}: exit codes {codes}")
     assert EXIT_RUN_INVALID in codes, texts
     assert set(codes) <= {EXIT_OK, EXIT_RUN_INVALID}, texts
     for code, text, name in zip(codes, texts, ("a", "b")):

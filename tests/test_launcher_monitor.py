@@ -192,3 +192,9 @@ def test_before_the_start_any_run_name_is_an_intruder() -> None:
     g.add("/gpc/joint3")
     found = find_intrusions(g, OWN_NODES, own_running=0)
     assert [str(f) for f in found] == ["node /gpc/joint3 is already running (1 on the graph, none of them the run's)"]
+
+
+def test_progress_line_at_the_first_report_has_no_rtf_yet() -> None:
+    p = SimProgress(sim_time_s=0.1, steps=100, wall=5.0, first_step_wall=5.0, first_step_sim_s=0.1)
+    line = progress_line(p, 1.0, float("nan"))
+    assert line == "sim t =   0.100/1 s  steps    100  RTF     - (mean     -)"

@@ -131,3 +131,42 @@ def test_no_progress_within_the_stall_timeout(ctx: RunContext, tmp_path: Path) -
     sim = fake_sim(ctx, tmp_path, STEPPED, EXIT_OK, repeats=600)
     with pytest.raises(RunFailed, match=r"the simulation stalled: no progress for 1 s at sim t = 3.000 s \(step 3000\)"):
         run_supervised(ctx, sim)
+
+
+COMPOSED_WITH_VERDICT = r'''
+import sys, types
+from gpc_bringup import composed
+from puma_sim.sim_node import PumaSimNode
+
+
+class InvalidSim(PumaSimNode):
+    """The simulator with a verdict of invalid, as the simulator sets ``exit_code`` on an invalid run."""
+
+    exit_code = int(sys.argv[2])
+
+
+module = types.ModuleType("verdict_sim")
+module.InvalidSim = InvalidSim
+sys.modules["verdict_sim"] = module
+composed.NODE_CLASSES[composed.SIM_NODE] = "verdict_sim:InvalidSim"
+sys.exit(composed.main([sys.argv[1], "--start-timeout", "60"]))
+'''
+
+
+@pytest.mark.parametrize("verdict", [EXIT_OK, EXIT_RUN_INVALID])
+def test_composed_process_exits_with_the_simulators_code(ros_domain: int, tmp_path: Path, verdict: int) -> None:
+    import subprocess
+
+    from gpc_bringup.experiment import derive_params, load_config, write_params
+    from gpc_msgs_py.executables import share_file
+
+    bag = tmp_path / "bag"
+    params = tmp_path / "params.yaml"
+    write_params(derive_params(load_config(share_file("gpc_bringup", "config/paper.yaml")), "nr", bag_dir=bag,
+                               duration_s=0.05), params)
+    script = tmp_path / "composed_verdict.py"
+    script.write_text(COMPOSED_WITH_VERDICT)
+    done = subprocess.run([sys.executable, str(script), str(params), str(verdict)], env=ros_env(ros_domain, tmp_path),
+                          capture_output=True, text=True, timeout=180)
+    assert done.returncode == verdict, done.stdout + done.stderr
+    assert (bag / "metadata.yaml").is_file(), "the composed recorder did not close its bag"

@@ -102,6 +102,10 @@ def counters_text(values: Mapping[str, str]) -> str:
     return "  ".join(parts)
 
 
+def _fmt(rtf: float) -> str:
+    return f"{rtf:5.2f}" if math.isfinite(rtf) else "    -"
+
+
 def progress_line(p: SimProgress, duration_s: float | None, rtf_now: float) -> str:
     """The progress text of ``p``: sim time, steps, RTF (latest and mean), ETA, non-zero counters."""
     if p.first_step_wall is None:
@@ -112,8 +116,8 @@ def progress_line(p: SimProgress, duration_s: float | None, rtf_now: float) -> s
     if duration_s and rtf > 0 and math.isfinite(rtf):
         eta = f"  ETA {max(duration_s - p.sim_time_s, 0.0) / rtf:5.1f} s"
     total = f"/{duration_s:g}" if duration_s else ""
-    line = (f"sim t = {p.sim_time_s:7.3f}{total} s  steps {p.steps:6d}  RTF {rtf_now:5.2f} "
-            f"(mean {rtf:5.2f}){eta}")
+    line = (f"sim t = {p.sim_time_s:7.3f}{total} s  steps {p.steps:6d}  RTF {_fmt(rtf_now)} "
+            f"(mean {_fmt(rtf)}){eta}")
     counters = counters_text(p.values)
     return f"{line}  {counters}" if counters else line
 

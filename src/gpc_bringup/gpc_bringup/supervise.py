@@ -60,17 +60,7 @@ class RunFailed(RuntimeError):
 
 
 class RunInvalid(RuntimeError):
-    """The run broke its contract (exit 3): the simulator's verdict, a joint without control, an intruder.
-
-    Attributes
-    ----------
-    result : RunResult or None
-        The run's timing when the run itself completed (its bag is closed), else ``None``.
-    """
-
-    def __init__(self, message: str, result: "RunResult | None" = None) -> None:
-        super().__init__(message)
-        self.result = result
+    """The run broke its contract (exit 3): the simulator's verdict, a joint without control, an intruder."""
 
 
 class Interrupted(RuntimeError):

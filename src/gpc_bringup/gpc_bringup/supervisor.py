@@ -105,6 +105,8 @@ class ManagedProcess:
         File receiving the process's stdout and stderr.
     fqn : str
         Fully qualified node name it runs (``/gpc/joint1``), for messages.
+    respawns : int
+        Times :meth:`respawn` started it again.
     """
 
     name: str
