@@ -103,13 +103,13 @@ def run_in_pty(argv: list[str], timeout_s: float = 180.0) -> tuple[int, str]:
 
 
 def test_progress_line_on_a_terminal(exe: Path, tmp_path: Path) -> None:
-    code, text = run_in_pty([str(exe), "--mode", "nr", "--duration", "1", "--out", str(tmp_path / "exp"), "--no-report"])
+    code, text = run_in_pty([str(exe), "--mode", "nr", "--duration", "2", "--out", str(tmp_path / "exp"), "--no-report"])
     assert code == EXIT_OK, text
     # Redrawn in place (carriage return, erase line) between "graph ready" and "done".
     body = text[text.index("graph ready"):text.index("[nr] done")]
     lines = re.findall(r"\r\x1b\[2K  (sim t = [^\r\n]*)", body)
     assert lines, body
-    assert any(re.fullmatch(r"sim t =\s+\d\.\d{3}/1 s\s+steps\s+\d+\s+RTF\s+\d+\.\d\d \(mean\s+\d+\.\d\d\)\s+ETA\s+\d+\.\d s", ln)
+    assert any(re.fullmatch(r"sim t =\s+\d\.\d{3}/2 s\s+steps\s+\d+\s+RTF\s+\d+\.\d\d \(mean\s+\d+\.\d\d\)\s+ETA\s+\d+\.\d s", ln)
                for ln in lines), lines
 
 

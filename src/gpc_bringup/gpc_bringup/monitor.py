@@ -9,7 +9,8 @@ gate, :mod:`gpc_bringup.graph_guard`).
 The progress line shows simulated time, real-time factor and ETA, and, while they are non-zero, the
 simulator's deadline misses, late commands, per-joint saturation counts and timed-out joints. On a
 terminal it is redrawn in place at each report; otherwise one line is printed every
-:data:`PLAIN_PRINT_PERIOD_S` seconds.
+:data:`PLAIN_PRINT_PERIOD_S` seconds, and at once when stepping starts or a new kind of fault
+counter becomes non-zero.
 
 Everything but :class:`ProgressMonitor` is ROS-free.
 """
@@ -242,6 +243,7 @@ class ProgressMonitor:
         self.duration_s = duration_s
         self.progress = SimProgress()
         self._last_print = -math.inf
+        self._last_kind: tuple[Any, ...] = ()
         self._drawn = False
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diag, STATUS_QOS)
 
@@ -255,6 +257,7 @@ class ProgressMonitor:
         self.duration_s = duration_s
         self.progress = SimProgress()
         self._last_print = -math.inf
+        self._last_kind = ()
 
     def _on_diag(self, msg: Any) -> None:
         values = parse_sim_diagnostics(msg)
@@ -275,13 +278,17 @@ class ProgressMonitor:
             p.first_step_wall, p.first_step_sim_s = now, p.sim_time_s
         p.wall = now
         rtf = (p.sim_time_s - prev_t) / (now - prev_wall) if prev_wall and now > prev_wall else float("nan")
-        self._show(progress_line(p, self.duration_s, rtf), now)
+        # A plain line at once when stepping starts or a kind of fault appears, else once a period.
+        kind = (p.first_step_wall is not None,
+                tuple(part.split(" ")[0] for part in counters_text(values).split("  ") if part))
+        self._show(progress_line(p, self.duration_s, rtf), now, force=kind != self._last_kind)
+        self._last_kind = kind
 
-    def _show(self, line: str, now: float) -> None:
+    def _show(self, line: str, now: float, force: bool = False) -> None:
         if self._tty:
             print("\r\x1b[2K  " + line, end="", file=self.stream, flush=True)
             self._drawn = True
-        elif now - self._last_print >= PLAIN_PRINT_PERIOD_S:
+        elif force or now - self._last_print >= PLAIN_PRINT_PERIOD_S:
             print("  " + line, file=self.stream, flush=True)
             self._last_print = now
 
