@@ -99,11 +99,14 @@ def test_uncontrolled_seconds_per_joint() -> None:
     (["--respawn-max", "-1"], "--respawn-max=-1 must be >= 0"),
     (["--respawn-delay", "nan"], "--respawn-delay=nan must be a number of seconds >= 0"),
     (["--max-uncontrolled", "-2"], "--max-uncontrolled=-2.0 must be a number of seconds >= 0"),
+    (["--allow-node", "foxglove_bridge"], "--allow-node=foxglove_bridge must be a fully qualified node name outside"),
+    (["--allow-node", "/gpc/joint3"], "--allow-node=/gpc/joint3 must be a fully qualified node name outside"),
 ])
 def test_bad_supervision_options(argv: list[str], problem: str) -> None:
     parser = argparse.ArgumentParser()
     add_arguments(parser)
-    assert check_arguments(parser.parse_args(argv)) == [problem]
+    problems = check_arguments(parser.parse_args(argv))
+    assert len(problems) == 1 and problems[0].startswith(problem), problems
 
 
 def test_default_supervision_options_are_fine() -> None:
@@ -111,7 +114,8 @@ def test_default_supervision_options_are_fine() -> None:
     add_arguments(parser)
     args = parser.parse_args([])
     assert check_arguments(args) == []
-    assert (args.respawn_max, args.respawn_delay, args.max_uncontrolled) == (3, 1.0, 3.0)
+    assert (args.respawn_max, args.respawn_delay, args.max_uncontrolled, args.allow_node) == (3, 1.0, 3.0, [])
+    assert check_arguments(parser.parse_args(["--allow-node", "/foxglove_bridge"])) == []
 
 
 # ------------------------------------------------------------------------------------ graph guard
@@ -198,3 +202,14 @@ def test_progress_line_at_the_first_report_has_no_rtf_yet() -> None:
     p = SimProgress(sim_time_s=0.1, steps=100, wall=5.0, first_step_wall=5.0, first_step_sim_s=0.1)
     line = progress_line(p, 1.0, float("nan"))
     assert line == "sim t =   0.100/1 s  steps    100  RTF     - (mean     -)"
+
+
+def test_timing_from_the_final_status(monkeypatch: pytest.MonkeyPatch) -> None:
+    from gpc_bringup.monitor import diag_timing
+
+    values = {SimDiag.STATE_STAMP_NS: "1000000000", "stepping_wall_s": "3.5"}
+    monkeypatch.delattr(SimDiag, "STEPPING_WALL_S", raising=False)
+    assert diag_timing(values) is None  # a contract without the key: the log is the fallback
+    monkeypatch.setattr(SimDiag, "STEPPING_WALL_S", "stepping_wall_s", raising=False)
+    assert diag_timing(values) == (1.0, 3.5)
+    assert diag_timing({SimDiag.STATE_STAMP_NS: "1000000000"}) is None

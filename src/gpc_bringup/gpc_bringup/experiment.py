@@ -469,7 +469,7 @@ def run_live(args: argparse.Namespace, config_path: Sequence[Path], doc: dict[st
                          duration_s=args.duration, realtime=args.realtime, composed=args.composed,
                          start_timeout_s=args.start_timeout, stall_timeout_s=args.stall_timeout, grace_s=args.grace,
                          respawn_max=args.respawn_max, respawn_delay_s=args.respawn_delay,
-                         max_uncontrolled_s=args.max_uncontrolled)
+                         max_uncontrolled_s=args.max_uncontrolled, allowed_nodes=tuple(args.allow_node))
         results: list[RunResult] = []
         try:
             for mode in modes:

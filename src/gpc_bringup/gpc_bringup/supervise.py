@@ -9,7 +9,8 @@ While the simulator steps, :func:`supervise` spins the launcher's monitor node a
   or the recorder dying fails the run (exit 1). Respawning the trajectory publisher re-publishes
   the latched trajectory that a respawned controller needs.
 - the graph is checked for **intruders** (:mod:`gpc_bringup.graph_guard`) every
-  :data:`GUARD_PERIOD_S`; one seen in two checks in a row stops the run (exit 3) naming it.
+  :data:`GUARD_PERIOD_S`; one seen in two checks in a row stops the run (exit 3) naming it. Nodes
+  given with ``--allow-node`` (a visualiser, a second recorder) may use the stack's topics.
 - a joint reported **without control** (``uncontrolled_s.<joint>``) for longer than
   ``--max-uncontrolled`` stops the run (exit 3).
 - no simulator progress for ``--stall-timeout`` s (or no first step within ``--start-timeout``)
@@ -107,6 +108,8 @@ class RunContext:
     respawn_max: int = DEFAULT_RESPAWN_MAX
     respawn_delay_s: float = DEFAULT_RESPAWN_DELAY_S
     max_uncontrolled_s: float = DEFAULT_MAX_UNCONTROLLED_S
+    allowed_nodes: tuple[str, ...] = ()
+    """Nodes outside the run that may use its topics (``--allow-node``)."""
     ghosts: dict[str, float] = field(default_factory=dict)
     """Node name -> ``time.monotonic()`` until which one duplicate of it is taken for a ghost."""
 
@@ -139,11 +142,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-uncontrolled", type=float, default=DEFAULT_MAX_UNCONTROLLED_S, metavar="S",
                         help="seconds a joint may be without control (the simulator's uncontrolled_s) before "
                              f"the run is stopped as invalid, exit 3 (default {DEFAULT_MAX_UNCONTROLLED_S:g})")
+    parser.add_argument("--allow-node", action="append", default=[], metavar="NODE",
+                        help="a node outside the run that may publish or subscribe to the stack's topics "
+                             "(fully qualified, e.g. /foxglove_bridge; repeatable); any other is an intruder, exit 3")
 
 
 def check_arguments(args: argparse.Namespace) -> list[str]:
     """Problems with the supervision options, one line each (empty: fine)."""
     problems = []
+    for name in args.allow_node:
+        if not name.startswith("/") or name.rstrip("/") in OWN_NODES:
+            problems.append(f"--allow-node={name} must be a fully qualified node name outside the run "
+                            f"(like /foxglove_bridge), not one of {list(OWN_NODES)}")
     if args.respawn_max < 0:
         problems.append(f"--respawn-max={args.respawn_max} must be >= 0")
     for name in ("respawn_delay", "max_uncontrolled"):
@@ -188,7 +198,7 @@ class GraphWatch:
                 del self.ctx.ghosts[name]
         tolerated = {name: 1 for name in self.ctx.ghosts}
         found = find_intrusions(self.ctx.monitor.node, self.own, tolerated=tolerated,
-                                ignore=(self.ctx.monitor.name,))
+                                ignore=(self.ctx.monitor.name, *self.ctx.allowed_nodes))
         confirmed = [f for f in found if f in self._suspects]
         self._suspects = set(found)
         if confirmed:
@@ -214,7 +224,7 @@ class GraphWatch:
             self.ctx.monitor.spin(0.05)
             if self.ctx.stop.set:
                 raise Interrupted("interrupted while checking the ROS graph")
-            found = find_intrusions(self.ctx.monitor.node, self.own, ignore=(self.ctx.monitor.name,),
+            found = find_intrusions(self.ctx.monitor.node, self.own, ignore=(self.ctx.monitor.name, *self.ctx.allowed_nodes),
                                     tolerated=tolerated, own_running=0)
             elapsed = time.monotonic() - started
             if not found and elapsed > DISCOVERY_S:
