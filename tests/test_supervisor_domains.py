@@ -21,3 +21,14 @@ def test_released_domain_cools_down(tmp_path: Path) -> None:
     assert len(set(seen)) == 5
     with reserve_domain(tmp_path, cooldown_s=0.0) as d:
         assert d == seen[0]  # without a cool-down the same order starts again
+
+
+def test_domain_of_a_holder_that_died_is_used_last(tmp_path: Path) -> None:
+    # A holder killed with SIGKILL releases its flock without marking the file: its ghosts may still
+    # be discovered, and when it died is unknown, so its domain goes to the end of the order.
+    with reserve_domain(tmp_path, cooldown_s=0.0) as first:
+        assert (tmp_path / f"{first}.lock").read_text().startswith("held by pid")
+    assert (tmp_path / f"{first}.lock").read_text() == "released\n"
+    (tmp_path / f"{first}.lock").write_text("held by pid 999999\n")
+    with reserve_domain(tmp_path, cooldown_s=0.0) as d:
+        assert d != first

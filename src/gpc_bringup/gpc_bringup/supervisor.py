@@ -38,7 +38,9 @@ def reserve_domain(lock_dir: Path = LOCK_DIR, cooldown_s: float = DOMAIN_COOLDOW
 
     The reservation is an ``flock`` on ``<lock_dir>/<id>.lock``; it ends with the block or with the
     process, so a crashed launcher never leaks one. Releasing touches the lock file, and domains
-    released within ``cooldown_s`` are used last (see :data:`DOMAIN_COOLDOWN_S`).
+    released within ``cooldown_s`` are used last (see :data:`DOMAIN_COOLDOWN_S`), as are domains
+    whose holder died without releasing them (the file still says "held by pid N"): their ghosts'
+    leases may not have run out.
     """
     lock_dir.mkdir(exist_ok=True)
     span = DOMAIN_MAX - DOMAIN_MIN + 1
@@ -46,8 +48,11 @@ def reserve_domain(lock_dir: Path = LOCK_DIR, cooldown_s: float = DOMAIN_COOLDOW
     now = time.time()
 
     def cooling(domain: int) -> bool:
+        path = lock_dir / f"{domain}.lock"
         try:
-            return now - (lock_dir / f"{domain}.lock").stat().st_mtime < cooldown_s
+            if path.read_text(errors="replace").startswith(_HELD):
+                return True  # held now, or its holder died without releasing it (when is unknown)
+            return now - path.stat().st_mtime < cooldown_s
         except FileNotFoundError:
             return False
 
@@ -61,14 +66,26 @@ def reserve_domain(lock_dir: Path = LOCK_DIR, cooldown_s: float = DOMAIN_COOLDOW
         except OSError:
             fh.close()
             continue
+        _mark(fh, f"{_HELD} {os.getpid()}\n")
         try:
             yield domain
         finally:
+            _mark(fh, "released\n")
             os.utime(path)
             fcntl.flock(fh, fcntl.LOCK_UN)
             fh.close()
         return
     raise RuntimeError(f"no free ROS domain id in {DOMAIN_MIN}..{DOMAIN_MAX} (locks in {lock_dir})")
+
+
+_HELD = "held by pid"
+
+
+def _mark(fh: IO[str], text: str) -> None:
+    fh.seek(0)
+    fh.truncate()
+    fh.write(text)
+    fh.flush()
 
 
 def _die_with_parent() -> None:
