@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any, Iterator, Sequence
 
 from gpc_bringup.composed import CONTROLLER_NODES, RECORDER_NODE, SIM_NODE, TRAJECTORY_NODE
-from gpc_bringup.graph_guard import GHOST_TOLERANCE_S, Intrusion, find_intrusions, intrusion_message
+from gpc_bringup.graph_guard import GHOST_TOLERANCE_S, find_intrusions, intrusion_message
 from gpc_bringup.monitor import ProgressMonitor, invalid_reason, invalid_reason_from_log, uncontrolled_s
 from gpc_bringup.supervisor import ManagedProcess, describe_exit
 from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_RUN_INVALID, SimDiag
@@ -188,7 +188,7 @@ class GraphWatch:
         self.own = tuple(own)
         self.period_s = period_s
         self._next = 0.0
-        self._suspects: set[Intrusion] = set()
+        self._suspects: set[tuple[str, str, str]] = set()
 
     def check(self) -> None:
         """Check now; raise :class:`RunInvalid` if a conflict seen at the previous check is still there."""
@@ -199,8 +199,8 @@ class GraphWatch:
         tolerated = {name: 1 for name in self.ctx.ghosts}
         found = find_intrusions(self.ctx.monitor.node, self.own, tolerated=tolerated,
                                 ignore=(self.ctx.monitor.name, *self.ctx.allowed_nodes))
-        confirmed = [f for f in found if f in self._suspects]
-        self._suspects = set(found)
+        confirmed = [f for f in found if (f.node, f.topic, f.kind) in self._suspects]
+        self._suspects = {(f.node, f.topic, f.kind) for f in found}
         if confirmed:
             raise RunInvalid(intrusion_message(self.ctx.domain_id, confirmed))
 
