@@ -161,6 +161,27 @@ def test_killed_trajectory_publisher_and_controller_are_respawned(exe: Path, tmp
     assert max(errors.values()) < FINAL_TOL_RAD, errors
 
 
+def test_a_node_dying_beyond_its_respawns_fails_the_run(exe: Path, tmp_path: Path) -> None:
+    out = tmp_path / "exp"
+    proc, log = launch(exe, out, "--mode", "nr", "--duration", "30", "--respawn-max", "1", "--respawn-delay", "0.5")
+    try:
+        wait_for_line(proc, log, r"sim t = ")
+        first = pids(out)["/gpc/joint3"]
+        os.kill(first, signal.SIGKILL)
+        wait_for_line(proc, log, r"respawned /gpc/joint3 \(pid \d+, 1 of 1\)")
+        second = pids(out)["/gpc/joint3"]  # the pid list follows the respawn
+        assert second != first and f"pid {second}, 1 of 1" in text_of(log)
+        os.kill(second, signal.SIGKILL)
+        code = finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    text = text_of(log)
+    assert code == EXIT_RUN_FAILED, text
+    assert ("node /gpc/joint3 died again after 1 respawns (limit --respawn-max 1) (killed by SIGKILL)") in text
+    assert (out / "nr" / "bag" / "metadata.yaml").is_file(), "the bag was not closed"
+
+
 # ------------------------------------------------------------------------------------ intruders
 
 

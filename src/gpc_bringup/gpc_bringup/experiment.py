@@ -304,7 +304,8 @@ def run_one(ctx: RunContext, mode: str) -> RunResult:
             _write_pids(run_dir, [*others, sim_proc])
             print(f"[{mode}] graph ready after {time.monotonic() - t_start:.1f} s; simulator started, gate {gate}",
                   file=sys.stderr, flush=True)
-        final = supervise(ctx, mode, sim_proc, others, watch, env)
+        final = supervise(ctx, mode, sim_proc, others, watch, env,
+                          on_respawn=lambda _p: _write_pids(run_dir, [*others, sim_proc]))
     except BaseException as exc:
         ctx.monitor.end_line()
         _stop(ctx, groups)
@@ -351,8 +352,11 @@ def _stop(ctx: RunContext, groups: Sequence[Sequence[ManagedProcess]]) -> None:
 
 
 def _write_pids(run_dir: Path, procs: Sequence[ManagedProcess]) -> None:
-    (run_dir / "processes.json").write_text(json.dumps(
-        {p.fqn or p.name: {"pid": p.pid, "argv": p.argv, "log": str(p.log_path)} for p in procs}, indent=2) + "\n")
+    # Replaced whole, so that a reader never sees it half written.
+    tmp = run_dir / "processes.json.tmp"
+    tmp.write_text(json.dumps({p.fqn or p.name: {"pid": p.pid, "argv": p.argv, "log": str(p.log_path),
+                                                 "respawns": p.respawns} for p in procs}, indent=2) + "\n")
+    os.replace(tmp, run_dir / "processes.json")
 
 # --------------------------------------------------------------------------------------------
 # command line

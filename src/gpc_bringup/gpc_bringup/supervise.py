@@ -31,7 +31,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 from gpc_bringup.composed import CONTROLLER_NODES, RECORDER_NODE, SIM_NODE, TRAJECTORY_NODE
 from gpc_bringup.graph_guard import GHOST_TOLERANCE_S, find_intrusions, intrusion_message
@@ -240,8 +240,11 @@ def note_death(ctx: RunContext, p: ManagedProcess) -> None:
 
 
 def supervise(ctx: RunContext, mode: str, sim: ManagedProcess, others: Sequence[ManagedProcess],
-              watch: GraphWatch, env: dict[str, str]) -> dict[str, str]:
+              watch: GraphWatch, env: dict[str, str],
+              on_respawn: Callable[[ManagedProcess], None] | None = None) -> dict[str, str]:
     """Watch a stepping run until the simulator exits; return the simulator's final status.
+
+    ``on_respawn`` is called with each process just respawned (the launcher rewrites its pid list).
 
     Raises :class:`RunFailed`, :class:`RunInvalid` or :class:`Interrupted` (the caller stops the
     nodes); see the module docstring for what leads to which.
@@ -277,6 +280,8 @@ def supervise(ctx: RunContext, mode: str, sim: ManagedProcess, others: Sequence[
                 ctx.monitor.end_line()
                 print(f"[{mode}] respawned {fqn} (pid {p.pid}, {p.respawns} of {ctx.respawn_max})",
                       file=sys.stderr, flush=True)
+                if on_respawn is not None:
+                    on_respawn(p)
         watch.poll()
         prog = monitor.progress
         for joint, seconds in uncontrolled_s(prog.values).items():
