@@ -26,8 +26,11 @@ from rostest_utils import NodeProcess, wait_until
 
 pytestmark = pytest.mark.ros
 
-FINAL_TOL_RAD = 5e-6
-"""Final |q - q_goal| after a controller was killed mid-move and respawned (4 s run): 2.4e-7 measured."""
+FINAL_TOL_RAD = 1e-3
+"""Final |q - q_goal| after a controller was killed mid-move and respawned (4 s run). It depends on when
+in the move the kill lands (the first progress report, 0 to 0.3 s of simulated time) and on how long the
+respawn takes: 2.4e-7 to 1.4e-4 rad measured in 5 runs. The bound says the arm was brought to the goal,
+not how smoothly (the catch-up itself is the controller's, tested with it)."""
 EQUAL_TOL_RAD = 1e-9
 """Lockstep is deterministic: an undisturbed run equals the offline engine on its parameter file."""
 
