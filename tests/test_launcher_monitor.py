@@ -213,3 +213,14 @@ def test_timing_from_the_final_status(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(SimDiag, "STEPPING_WALL_S", "stepping_wall_s", raising=False)
     assert diag_timing(values) == (1.0, 3.5)
     assert diag_timing({SimDiag.STATE_STAMP_NS: "1000000000"}) is None
+
+
+def test_start_gate_counts_only_the_runs_subscribers(stack_graph: Graph) -> None:
+    # A second launcher's monitor that joined and left again must not hold the simulator's gate shut.
+    from gpc_bringup.composed import compute_gate
+
+    stack_graph.add("/gpc_experiment_2", subs=(DIAGNOSTICS_TOPIC,))
+    assert f"{DIAGNOSTICS_TOPIC}:3" in compute_gate(stack_graph, "/mcap_recorder", None)
+    gate = compute_gate(stack_graph, "/mcap_recorder", None, counted={*OWN_NODES, "/gpc_experiment_1"})
+    assert gate == [f"{JOINT_STATES_TOPIC}:7", "/clock:1", "/flange_pose:1", "/sim/true_joint_states:1",
+                    f"{DIAGNOSTICS_TOPIC}:2"]

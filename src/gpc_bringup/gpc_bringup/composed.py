@@ -22,7 +22,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Collection, Sequence
 
 from gpc_bringup.params_file import load_param_file
 from gpc_msgs_py.contract import (
@@ -133,17 +133,21 @@ def sim_topics(doc: dict[str, Any]) -> tuple[str, ...]:
 
 
 def compute_gate(node: Any, recorder: str | None, recorded_topics: Sequence[str] | None,
-                 sim_topics: Sequence[str] = SIM_TOPICS) -> list[str]:
+                 sim_topics: Sequence[str] = SIM_TOPICS, counted: Collection[str] | None = None) -> list[str]:
     """The simulator's ``wait_for_subscribers`` list, from the subscriptions the graph shows now.
 
     Each simulator topic that has subscribers gets "topic:<count now>". Topics nobody subscribes to
     yet, but that the recorder must record, need the recorder's one subscription ("topic:1"); it
-    can only subscribe once the simulator has created the publisher.
+    can only subscribe once the simulator has created the publisher. With ``counted``, only those
+    nodes' subscriptions count: a node outside the run that leaves before the start must not hold
+    the gate shut.
     """
     recorded_all = not recorded_topics
     gate: list[str] = []
     for topic in sim_topics:
         subs = _subscriber_nodes(node, topic)
+        if counted is not None:
+            subs = [s for s in subs if s in counted]
         need = len(subs)
         if recorder is not None and recorder not in subs and (recorded_all or topic in (recorded_topics or ())):
             need += 1

@@ -297,7 +297,8 @@ def run_one(ctx: RunContext, mode: str) -> RunResult:
                          ctx.start_timeout_s, lambda: ctx.monitor.spin(0.05), missing, dead)
             except StackStartError as exc:
                 raise RunFailed(f"[{mode}] start failed: {exc}") from None
-            gate = compute_gate(ctx.monitor.node, RECORDER_NODE, topics, sim_topics(ctx.config))
+            gate = compute_gate(ctx.monitor.node, RECORDER_NODE, topics, sim_topics(ctx.config),
+                                counted={*watch.own, ctx.monitor.name})
             write_params(derive_params(ctx.config, mode, bag_dir=bag_dir, duration_s=ctx.duration_s,
                                        realtime=ctx.realtime, gate=gate), params)
             sim_proc.start(env)
