@@ -38,7 +38,9 @@ def reserve_domain(lock_dir: Path = LOCK_DIR, cooldown_s: float = DOMAIN_COOLDOW
 
     The reservation is an ``flock`` on ``<lock_dir>/<id>.lock``; it ends with the block or with the
     process, so a crashed launcher never leaks one. Releasing touches the lock file, and domains
-    released within ``cooldown_s`` are used last (see :data:`DOMAIN_COOLDOWN_S`).
+    released within ``cooldown_s`` are used last (see :data:`DOMAIN_COOLDOWN_S`), as are domains
+    whose holder died without releasing them (the file still says "held by pid N"): their ghosts'
+    leases may not have run out.
     """
     lock_dir.mkdir(exist_ok=True)
     span = DOMAIN_MAX - DOMAIN_MIN + 1
@@ -46,8 +48,11 @@ def reserve_domain(lock_dir: Path = LOCK_DIR, cooldown_s: float = DOMAIN_COOLDOW
     now = time.time()
 
     def cooling(domain: int) -> bool:
+        path = lock_dir / f"{domain}.lock"
         try:
-            return now - (lock_dir / f"{domain}.lock").stat().st_mtime < cooldown_s
+            if path.read_text(errors="replace").startswith(_HELD):
+                return True  # held now, or its holder died without releasing it (when is unknown)
+            return now - path.stat().st_mtime < cooldown_s
         except FileNotFoundError:
             return False
 
@@ -61,14 +66,26 @@ def reserve_domain(lock_dir: Path = LOCK_DIR, cooldown_s: float = DOMAIN_COOLDOW
         except OSError:
             fh.close()
             continue
+        _mark(fh, f"{_HELD} {os.getpid()}\n")
         try:
             yield domain
         finally:
+            _mark(fh, "released\n")
             os.utime(path)
             fcntl.flock(fh, fcntl.LOCK_UN)
             fh.close()
         return
     raise RuntimeError(f"no free ROS domain id in {DOMAIN_MIN}..{DOMAIN_MAX} (locks in {lock_dir})")
+
+
+_HELD = "held by pid"
+
+
+def _mark(fh: IO[str], text: str) -> None:
+    fh.seek(0)
+    fh.truncate()
+    fh.write(text)
+    fh.flush()
 
 
 def _die_with_parent() -> None:
@@ -105,6 +122,8 @@ class ManagedProcess:
         File receiving the process's stdout and stderr.
     fqn : str
         Fully qualified node name it runs (``/gpc/joint1``), for messages.
+    respawns : int
+        Times :meth:`respawn` started it again.
     """
 
     name: str
@@ -114,13 +133,19 @@ class ManagedProcess:
     proc: subprocess.Popen[bytes] | None = None
     started_at: float = 0.0
     ended_at: float | None = None
+    respawns: int = 0
     _log: IO[bytes] | None = field(default=None, repr=False)
 
-    def start(self, env: dict[str, str]) -> None:
-        """Start the process (new session, output to :attr:`log_path`, dies with the launcher)."""
+    def start(self, env: dict[str, str], *, append: bool = False) -> None:
+        """Start the process (new session, output to :attr:`log_path`, dies with the launcher).
+
+        ``append`` keeps the log's earlier content (a respawn), else the log is started afresh.
+        """
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        self._log = open(self.log_path, "wb")
+        self.close_log()
+        self._log = open(self.log_path, "ab" if append else "wb")
         self.started_at = time.monotonic()
+        self.ended_at = None
         self.proc = subprocess.Popen(
             self.argv, env=env, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT,
             start_new_session=True, preexec_fn=_die_with_parent,
@@ -149,6 +174,15 @@ class ManagedProcess:
             assert self.proc is not None
             with contextlib.suppress(ProcessLookupError):
                 self.proc.send_signal(sig)
+
+    def respawn(self, env: dict[str, str], note: str) -> None:
+        """Start the same command line again after the process ended; its log gets ``note`` and then the new output."""
+        if self.alive():
+            raise RuntimeError(f"{self.fqn or self.name} (pid {self.pid}) still runs")
+        self.respawns += 1
+        with open(self.log_path, "ab") as fh:
+            fh.write(f"\n--- {note} ---\n".encode())
+        self.start(env, append=True)
 
     def tail(self, lines: int = 20) -> str:
         """The last ``lines`` lines of the log."""
