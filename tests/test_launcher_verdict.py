@@ -140,9 +140,11 @@ from puma_sim.sim_node import PumaSimNode
 
 
 class InvalidSim(PumaSimNode):
-    """The simulator with a verdict of invalid, as the simulator sets ``exit_code`` on an invalid run."""
+    """The simulator with a given verdict, set where the simulator sets ``exit_code``: when it finishes."""
 
-    exit_code = int(sys.argv[2])
+    def _finish(self, now_s):
+        super()._finish(now_s)
+        self.exit_code = int(sys.argv[2])
 
 
 module = types.ModuleType("verdict_sim")

@@ -494,6 +494,31 @@ def _recovery_hint(out: Path, modes: Sequence[str]) -> None:
               file=sys.stderr, flush=True)
 
 
+def _report_invalid(args: argparse.Namespace, config_path: Sequence[Path], domain: int,
+                    results: Sequence[RunResult], mode: str, reason: str) -> None:
+    """Report what a run stopped as invalid left: the finished runs and, if its bag was closed, the stopped one."""
+    from gpc_bringup.rundata import run_data_from_bag
+
+    runs = [run_data_from_bag(Path(r.bag_dir), label=r.mode) for r in results]
+    bag = args.out / mode / "bag"
+    if (bag / "metadata.yaml").is_file():
+        try:
+            run = run_data_from_bag(bag, label=mode)
+        except (OSError, ValueError) as exc:
+            print(f"gpc_experiment: no report of the stopped run: {exc}", file=sys.stderr)
+        else:
+            run.supervisor_reasons.append(reason)
+            runs.append(run)
+    if not runs or args.no_report:
+        return
+    try:
+        _report(runs, args.out, {"layout": "composed" if args.composed else "processes",
+                                 "config": [str(c) for c in config_path], "domain_id": domain,
+                                 "stopped": {mode: reason}}, allow_short=args.allow_short, write=True)
+    except (OSError, ValueError) as exc:
+        print(f"gpc_experiment: the report of the stopped run failed: {exc}", file=sys.stderr)
+
+
 def run_live(args: argparse.Namespace, config_path: Sequence[Path], doc: dict[str, Any], modes: Sequence[str]) -> int:
     """The live stack, per mode, then the report."""
     from gpc_bringup.rundata import run_data_from_bag
@@ -520,6 +545,7 @@ def run_live(args: argparse.Namespace, config_path: Sequence[Path], doc: dict[st
                          respawn_max=args.respawn_max, respawn_delay_s=args.respawn_delay,
                          max_uncontrolled_s=args.max_uncontrolled, allowed_nodes=tuple(args.allow_node))
         results: list[RunResult] = []
+        invalid: tuple[str, str] | None = None
         try:
             for mode in modes:
                 results.append(run_one(ctx, mode))
@@ -532,11 +558,14 @@ def run_live(args: argparse.Namespace, config_path: Sequence[Path], doc: dict[st
             print(f"gpc_experiment: {exc}", file=sys.stderr, flush=True)
             print(f"gpc_experiment: nodes stopped, bags closed; what was recorded is kept in {args.out}",
                   file=sys.stderr)
-            return EXIT_RUN_INVALID
+            invalid = (mode, str(exc))
         except Interrupted as exc:
             print(f"\ngpc_experiment: {exc}; nodes stopped, bags closed, outputs kept in {args.out}",
                   file=sys.stderr, flush=True)
             return EXIT_INTERRUPTED
+    if invalid is not None:
+        _report_invalid(args, config_path, domain, results, *invalid)
+        return EXIT_RUN_INVALID
     timing = {r.mode: asdict(r) for r in results}
     try:
         (args.out / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")

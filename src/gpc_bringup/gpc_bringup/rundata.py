@@ -87,6 +87,9 @@ class RunData:
     commands_beyond_limit : numpy.ndarray, shape (n,), optional
         Number of effort commands per joint with ``|u| > tau_max`` (they were saturated); ``None``
         when unknown (offline).
+    supervisor_reasons : list of str
+        Why the launcher stopped the run as invalid (an intruder in the ROS graph, a joint without
+        control too long); empty when it did not.
     """
 
     label: str
@@ -108,6 +111,7 @@ class RunData:
     sim_diagnostics: dict[str, str] | None = None
     bag_recovered: str = ""
     commands_beyond_limit: np.ndarray | None = None
+    supervisor_reasons: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.validate()

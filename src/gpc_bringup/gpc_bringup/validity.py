@@ -80,7 +80,7 @@ def realtime_summary(run: RunData) -> dict[str, Any]:
 
 def judge_run(run: RunData, *, allow_short: bool = False) -> Verdict:
     """The :class:`Verdict` on ``run`` by the rules of this module."""
-    reasons: list[str] = []
+    reasons: list[str] = [f"the launcher stopped it: {r}" for r in run.supervisor_reasons]
     allowed: list[str] = []
     t_end = float(run.t_s[-1])
     if t_end < run.move_end_s - 0.5 * run.dt_s:
