@@ -8,15 +8,26 @@ import pytest
 
 from gpc_bringup.offline import gpc_config_from_parameters, load_experiment
 from gpc_controller.controller import GPCConfig, GPCConfigError
-from gpc_controller.parameters import PARAMETERS, config_from_parameters, parameter_default
+from gpc_controller.parameters import CONFIG_FIELDS, PARAMETERS, config_from_parameters, parameter_default
+from gpc_msgs_py.params import ParamTable
 
 PAPER_YAML = Path(__file__).resolve().parents[1] / "src" / "gpc_bringup" / "config" / "paper.yaml"
 
 
 def test_every_config_field_has_one_parameter_and_defaults_round_trip() -> None:
-    assert sorted(f for f, _ in PARAMETERS.values()) == sorted(f.name for f in dataclasses.fields(GPCConfig))
+    assert isinstance(PARAMETERS, ParamTable) and PARAMETERS.label == "/gpc/*"
+    assert sorted(CONFIG_FIELDS.values()) == sorted(f.name for f in dataclasses.fields(GPCConfig))
+    assert set(PARAMETERS) == set(CONFIG_FIELDS) | {"joint", "dt", "reset_jump", "model_file"}
     assert parameter_default("model.t") == [0.0]  # typed: an empty ROS list has no type
-    assert config_from_parameters({n: parameter_default(n) for n in PARAMETERS}) == GPCConfig()
+    assert config_from_parameters(PARAMETERS.defaults()) == GPCConfig()
+
+
+def test_structural_parameters_are_read_only_and_ranges_admit_the_defaults() -> None:
+    assert {n for n, s in PARAMETERS.items() if s.read_only} == {"joint", "dt", "reset_jump", "model_file"}
+    for name, spec in PARAMETERS.items():
+        if name != "joint":  # no default joint: a node must be told which one it controls
+            spec.check(spec.default)
+    assert PARAMETERS["lambda"].dynamic_typing
 
 
 def test_offline_wrapper_builds_the_node_config_from_paper_yaml() -> None:

@@ -33,14 +33,14 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from gpc_controller.controller import GPCConfig, GPCConfigError, JointGPC
-from gpc_controller.parameters import PARAMETERS, config_from_parameters, parameter_default
+from gpc_controller.parameters import CONFIG_FIELDS, PARAMETERS, config_from_parameters
 from gpc_msgs_py.contract import (
     DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, JOINT_NAMES, JOINT_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC,
     status_topic,
 )
 from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.messages import make_effort_command, parse_joint_state
-from gpc_msgs_py.node_runtime import ConfigError, Rejections, descriptor, run_node
+from gpc_msgs_py.node_runtime import ConfigError, Rejections, check_overrides, declare_parameters, run_node
 from gpc_msgs_py.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS, STATUS_QOS
 from gpc_msgs_py.status import StatusEncoder
 from gpc_msgs_py.trajectory import ReferenceTrajectory, TrajectoryError
@@ -50,27 +50,20 @@ class GPCNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("gpc_node", **kwargs)
-        self.declare_parameter("joint", "", descriptor("controlled joint name", read_only=True))
-        self.declare_parameter("dt", 0.001, descriptor("controller sample time, s (must equal the simulator's)",
-                                                       read_only=True, float_range=(1e-6, 1.0)))
-        for name, (_fld, text) in PARAMETERS.items():
-            self.declare_parameter(name, parameter_default(name), descriptor(text))
-        self.declare_parameter("reset_jump", 2e-3, descriptor(
-            "a one-step change of the measured position's increment larger than this (rad) is a simulator "
-            "reset: the histories restart from the new state (2e-3 rad at 1 ms is 2000 rad/s^2)",
-            read_only=True, float_range=(1e-6, 10.0)))
+        declare_parameters(self, PARAMETERS)
         self._reset_jump = float(self.get_parameter("reset_jump").value)
         self._last_y = 0.0
         self._last_dy = 0.0
         self._joint = str(self.get_parameter("joint").value)
-        if self._joint not in JOINT_NAMES:
-            raise ConfigError(f"joint={self._joint!r} must be one of {list(JOINT_NAMES)}")
         dt = float(self.get_parameter("dt").value)
         self._dt_ns = int(round(dt * 1e9))
         try:
             cfg = self._config_from({})
         except (GPCConfigError, TypeError, ValueError) as exc:
             raise ConfigError(f"gpc_node {self._joint}: {exc}") from None
+        # Refuse undeclared overrides and a params file without a block for this node before anything
+        # appears on the graph (an in-process node carries its own command line in cli_args).
+        check_overrides(self, kwargs.get("cli_args"))
         self._core = JointGPC(cfg)
         self._pending: GPCConfig | None = None
         self.add_on_set_parameters_callback(self._on_set)
@@ -106,13 +99,13 @@ class GPCNode(Node):
     def _config_from(self, overrides: dict[str, Any]) -> GPCConfig:
         """The validated configuration of the current parameters with ``overrides`` applied."""
         values = {name: overrides[name] if name in overrides else self.get_parameter(name).value
-                  for name in PARAMETERS}
+                  for name in CONFIG_FIELDS}
         return config_from_parameters(values)
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         overrides: dict[str, Any] = {}
         for p in params:
-            if p.name in PARAMETERS:
+            if p.name in CONFIG_FIELDS:
                 if p.type_ == Parameter.Type.NOT_SET:
                     return SetParametersResult(successful=False, reason=f"{p.name} cannot be undeclared")
                 overrides[p.name] = p.value

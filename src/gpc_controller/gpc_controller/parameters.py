@@ -1,66 +1,109 @@
-"""The one mapping from ROS parameter names and values to :class:`GPCConfig` (no rclpy).
+"""The parameters of ``gpc_node``, stated once, and their mapping to :class:`GPCConfig` (no rclpy).
 
-``gpc_node`` declares exactly :data:`PARAMETERS` and builds its configuration with
-:func:`config_from_parameters`; the offline engine (``gpc_bringup.offline``) calls the same function
-on the values it resolves from the same parameter file, so lockstep and offline runs of one file build
-identical configurations.
+:data:`PARAMETERS` is the node's whole parameter table (``/gpc/*``): the node declares exactly it
+(:func:`gpc_msgs_py.node_runtime.declare_parameters`), the launcher checks configuration keys against
+it, and ``docs/parameters.md`` is generated from it. The defaults of the GPC parameters are the
+defaults of :class:`GPCConfig` (one definition), converted to ROS types; :data:`CONFIG_FIELDS` maps
+those parameters to the :class:`GPCConfig` fields. :func:`config_from_parameters` builds the
+configuration from parameter values; the offline engine (``gpc_bringup.offline``) calls it on the
+values it resolves from the same parameter file, so lockstep and offline runs build identical
+configurations.
 """
 from __future__ import annotations
 
 from dataclasses import fields, replace
 from typing import Any, Mapping
 
-from gpc_controller.controller import GPCConfig, GPCConfigError
+from gpc_controller.controller import MAX_HORIZON, MODES, GPCConfig, GPCConfigError
+from gpc_msgs_py.contract import JOINT_NAMES
+from gpc_msgs_py.params import ParamSpec, ParamTable
 
-# parameter name -> (GPCConfig field, descriptor text)
-PARAMETERS: dict[str, tuple[str, str]] = {
-    "mode": ("mode", "nr (Newton-Raphson, eqs. 20-25) or rls (RLS + analytic law, eqs. 10-19)"),
-    "N1": ("N1", "minimum costing horizon of eq. (4), samples"),
-    "N2": ("N2", "maximum costing horizon of eq. (4), samples"),
-    "Nu": ("Nu", "control horizon of eq. (4), samples"),
-    "lambda": ("lam", "move weights lambda(j) of eq. (4): one value or Nu values"),
-    "model.a": ("a", "a1..a_na of A (eq. 2); fixed N-R model and RLS prior"),
-    "model.b": ("b", "b0..b_nb of B (eq. 2), rad/(N m); fixed N-R model and RLS prior"),
-    "model.delay": ("delay", "extra dead time d, samples"),
-    "model.t": ("t", "t1..t_nt of the observer polynomial T = 1 + t1 q^-1 + ... (Clarke et al. 1987 "
-                     "Part II); must be stable; [0.0] (or all zeros) means T = 1, the paper's predictor"),
-    "adapt": ("adapt", "N-R mode: use the RLS estimate (true) or the fixed model (false)"),
-    "u_min": ("u_min", "lower torque limit, N m"),
-    "u_max": ("u_max", "upper torque limit, N m"),
-    "u_init": ("u_init", "torque assumed applied before the first step (gravity at q0), N m"),
-    "rls.forgetting": ("rls_forgetting", "forgetting factor mu of eqs. (16)-(17)"),
-    "rls.delta": ("rls_delta", "P(0) = I/delta"),
-    "rls.trace_max": ("rls_trace_max", "safeguard: bound on trace(P); 0 = n_theta/delta"),
-    "rls.dead_zone": ("rls_dead_zone", "safeguard: skip the update when |e(t)| <= this, rad"),
-    "rls.b0_min_ratio": ("rls_b0_min_ratio", "safeguard: keep b0 with the prior's sign, |b0| >= ratio*|b0 prior|"),
-    "nr.s": ("nr_s", "barrier weight s of eqs. (24)-(25)"),
-    "nr.eps": ("nr_eps", "relative stop rule |dU| <= eps*max(|U|, floor)"),
-    "nr.floor": ("nr_floor", "floor of the stop rule, N m"),
-    "nr.max_iter": ("nr_max_iter", "Newton-Raphson iteration cap"),
-    "nr.barrier_eps": ("nr_barrier_eps", "epsilon inside the barrier denominators, N m"),
+# GPC parameter name -> GPCConfig field.
+CONFIG_FIELDS: dict[str, str] = {
+    "mode": "mode", "N1": "N1", "N2": "N2", "Nu": "Nu", "lambda": "lam",
+    "model.a": "a", "model.b": "b", "model.delay": "delay", "model.t": "t", "adapt": "adapt",
+    "u_min": "u_min", "u_max": "u_max", "u_init": "u_init",
+    "rls.forgetting": "rls_forgetting", "rls.delta": "rls_delta", "rls.trace_max": "rls_trace_max",
+    "rls.dead_zone": "rls_dead_zone", "rls.b0_min_ratio": "rls_b0_min_ratio",
+    "nr.s": "nr_s", "nr.eps": "nr_eps", "nr.floor": "nr_floor", "nr.max_iter": "nr_max_iter",
+    "nr.barrier_eps": "nr_barrier_eps",
 }
+assert sorted(CONFIG_FIELDS.values()) == sorted(f.name for f in fields(GPCConfig))
 FLOAT_ARRAYS = frozenset({"lambda", "model.a", "model.b", "model.t"})
 _FLOATS = frozenset({"u_min", "u_max", "u_init", "rls_forgetting", "rls_delta", "rls_trace_max", "rls_dead_zone",
                      "rls_b0_min_ratio", "nr_s", "nr_eps", "nr_floor", "nr_barrier_eps"})
 _INTS = frozenset({"N1", "N2", "Nu", "delay", "nr_max_iter"})
-_FIELD_TO_PARAM = {fld: name for name, (fld, _text) in PARAMETERS.items()}
-assert set(_FIELD_TO_PARAM) == {f.name for f in fields(GPCConfig)}
+_FIELD_TO_PARAM = {fld: name for name, fld in CONFIG_FIELDS.items()}
+_BIG = 1e300  # "no upper bound" in a ROS floating-point range (the descriptor needs a finite one)
+_INT_BIG = 2**31 - 1
 
 
-def parameter_default(name: str) -> Any:
-    """The ROS-typed default of parameter ``name`` (arrays as lists of float; ``model.t`` as ``[0.0]``).
+def _ros_default(name: str) -> Any:
+    """The ROS-typed default of GPC parameter ``name``, from :class:`GPCConfig`'s default.
 
-    An empty YAML/ROS list has no element type, so "T = 1" is declared as ``[0.0]``.
+    Arrays become lists of float; ``model.t`` is ``[0.0]`` for ``T = 1`` (an empty ROS list has no
+    element type); ``lambda`` is a scalar or a list (it is dynamically typed).
     """
-    fld = PARAMETERS[name][0]
-    value = getattr(GPCConfig(), fld)
+    value = getattr(GPCConfig(), CONFIG_FIELDS[name])
     if name == "lambda":
-        return [float(x) for x in value] if isinstance(value, (tuple, list)) else [float(value)]
+        return [float(x) for x in value] if isinstance(value, (tuple, list)) else float(value)
     if name == "model.t":
         return [float(x) for x in value] or [0.0]
     if name in FLOAT_ARRAYS:
         return [float(x) for x in value]
     return value
+
+
+def _gpc(name: str, description: str, **kw: Any) -> ParamSpec:
+    return ParamSpec(name, _ros_default(name), description, **kw)
+
+
+PARAMETERS = ParamTable("/gpc/*", [
+    ParamSpec("joint", "", "controlled joint name (one node per joint)", read_only=True, choices=tuple(JOINT_NAMES)),
+    ParamSpec("dt", 0.001, "controller sample time, s (must equal the simulator's)", read_only=True,
+              float_range=(1e-6, 1.0)),
+    ParamSpec("reset_jump", 2e-3, "a one-step change of the measured position's increment larger than this (rad) "
+              "is a simulator reset: the histories restart from the new state (2e-3 rad at 1 ms is 2000 rad/s^2)",
+              read_only=True, float_range=(1e-6, 10.0)),
+    ParamSpec("model_file", "", "robot YAML whose actuator limits (robot.limits.effort_max_nm) bound u_min/u_max "
+              "('' = share/puma_sim/config/puma560.yaml, the simulator's default)", read_only=True),
+    _gpc("mode", "nr (Newton-Raphson, eqs. 20-25) or rls (RLS + analytic law, eqs. 10-19)", choices=tuple(MODES)),
+    _gpc("N1", "minimum costing horizon of eq. (4), samples", int_range=(1, MAX_HORIZON)),
+    _gpc("N2", f"maximum costing horizon of eq. (4), samples, in [N1, {MAX_HORIZON}]"),
+    _gpc("Nu", "control horizon of eq. (4), samples, in [1, N2]"),
+    _gpc("lambda", "move weights lambda(j) of eq. (4), each > 0: one number, or an array of 1 or Nu numbers",
+         dynamic_typing=True),
+    _gpc("model.a", "a1..a_na of A (eq. 2); fixed N-R model and RLS prior"),
+    _gpc("model.b", "b0..b_nb of B (eq. 2), rad/(N m); fixed N-R model and RLS prior"),
+    _gpc("model.delay", "extra dead time d, samples", int_range=(0, MAX_HORIZON)),
+    _gpc("model.t", "t1..t_nt of the observer polynomial T = 1 + t1 q^-1 + ... (Clarke et al. 1987 Part II); "
+                    "must be stable; [0.0] (or all zeros) means T = 1, the paper's predictor"),
+    _gpc("adapt", "N-R mode: use the RLS estimate (true) or the fixed model (false)"),
+    _gpc("u_min", "lower torque limit, N m (>= -the joint's actuator limit)"),
+    _gpc("u_max", "upper torque limit, N m (<= the joint's actuator limit)"),
+    _gpc("u_init", "torque assumed applied before the first step (gravity at q0), N m"),
+    _gpc("rls.forgetting", "forgetting factor mu of eqs. (16)-(17), in (0, 1]"),
+    _gpc("rls.delta", "P(0) = I/delta, > 0"),
+    _gpc("rls.trace_max", "safeguard: bound on trace(P); 0 = n_theta/delta", float_range=(0.0, _BIG)),
+    _gpc("rls.dead_zone", "safeguard: skip the update when |e(t)| <= this, rad", float_range=(0.0, _BIG)),
+    _gpc("rls.b0_min_ratio", "safeguard: keep b0 with the prior's sign, |b0| >= ratio*|b0 prior|; "
+         "ratio in [0, 1)"),
+    _gpc("nr.s", "barrier weight s of eqs. (24)-(25)", float_range=(0.0, _BIG)),
+    _gpc("nr.eps", "relative stop rule |dU| <= eps*max(|U|, floor), > 0"),
+    _gpc("nr.floor", "floor of the stop rule, N m, > 0"),
+    _gpc("nr.max_iter", "Newton-Raphson iteration cap", int_range=(1, _INT_BIG)),
+    _gpc("nr.barrier_eps", "epsilon inside the barrier denominators, N m, > 0"),
+])
+"""Every parameter ``gpc_node`` declares. A range is given where the bound is fixed and closed (rclpy
+enforces it through the descriptor); open bounds (``> 0``, ``< 1``) and bounds that depend on other
+parameters (``N1 <= N2``, ``Nu <= N2``, ``lambda``'s length, ``u_min < u_max``) are checked by
+:func:`config_from_parameters` (:meth:`GPCConfig.validate`)."""
+assert set(CONFIG_FIELDS) <= set(PARAMETERS)
+
+
+def parameter_default(name: str) -> Any:
+    """The declared (ROS-typed) default of parameter ``name`` (see :data:`PARAMETERS`)."""
+    return PARAMETERS[name].default
 
 
 def _float_tuple(name: str, value: Any) -> tuple[float, ...]:
@@ -80,8 +123,9 @@ def config_from_parameters(values: Mapping[str, Any], *, base: GPCConfig | None 
     Parameters
     ----------
     values : Mapping[str, Any]
-        Parameter name (keys of :data:`PARAMETERS`) to value; other keys (``joint``, ``dt``,
+        Parameter name (keys of :data:`CONFIG_FIELDS`) to value; other keys (``joint``, ``dt``,
         ``use_sim_time``) are ignored. Missing parameters keep the value in ``base``.
+        ``lambda`` may be one number, or a sequence of 1 or ``Nu`` numbers.
     base : GPCConfig, optional
         Defaults for missing parameters; ``GPCConfig()`` (the node's declared defaults) if omitted.
 
@@ -91,7 +135,7 @@ def config_from_parameters(values: Mapping[str, Any], *, base: GPCConfig | None 
         Naming the parameter and its value (wrong type), or the inconsistent setting.
     """
     kwargs: dict[str, Any] = {}
-    for name, (fld, _text) in PARAMETERS.items():
+    for name, fld in CONFIG_FIELDS.items():
         if name not in values:
             continue
         v = values[name]
