@@ -9,6 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>gpc_msgs_py</exec_depend>
+  <exec_depend>puma_sim</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>

@@ -2,10 +2,11 @@
 
 No ROS transport: the simulator core (:class:`puma_sim.dynamics.ArmSimulator`), the reference
 (:class:`gpc_msgs_py.trajectory.ReferenceTrajectory`, built by the trajectory publisher's planner)
-and six :class:`gpc_controller.controller.JointGPC` run in the order the lockstep loop runs them:
+and six :class:`gpc_controller.joint_loop.JointLoop` (the per-state core ``gpc_node`` runs: reset
+detection, reference window with catch-up, status fields) run in the order the lockstep loop runs them:
 
 1. the simulator's state ``k`` is measured (``ArmSimulator.measured``) — what ``/joint_states`` carries;
-2. each controller samples ``y_r(t_k + j dt)``, ``j = 1..N2``, and computes ``u_k`` for its joint;
+2. each controller samples ``y_r(t_k + j dt)``, ``j = 0..N2``, at its own ``dt``, and computes ``u_k``;
 3. the simulator applies (saturates) the six commands and steps once.
 
 The parameters come from the same ROS parameter file the nodes read, resolved as rcl resolves it
@@ -28,7 +29,7 @@ import yaml
 
 from gpc_bringup.params_file import ParamFileError, load_param_file, node_parameters
 from gpc_bringup.rundata import RunData
-from gpc_controller.controller import GPCConfig, JointGPC
+from gpc_controller.controller import GPCConfig
 from gpc_msgs_py.contract import JOINT_NAMES, SIM_NODE, TRAJECTORY_NODE, controller_node  # noqa: F401
 from gpc_msgs_py.status import STATUS_FIELDS
 from gpc_msgs_py.trajectory import ReferenceTrajectory
@@ -142,9 +143,9 @@ def run_offline(
 
     ``reset_at_step`` injects the ``/puma_sim/reset`` fault before state ``k`` is read: the arm goes
     back to its initial pose at rest while simulated time (and the reference) runs on, and every
-    controller restarts its histories from the new state as ``gpc_node`` does on the jump, keeping
-    its estimate unless ``reset_estimator`` (what a stamp going back, i.e. a restarted simulator,
-    does).
+    controller is told of the reset (:meth:`~gpc_controller.joint_loop.JointLoop.announce_reset`): it
+    restarts its histories from the new state and catches up with its reference, keeping its estimate
+    unless ``reset_estimator`` (what a stamp going back, i.e. a restarted simulator, does).
     """
     params = load_experiment(config_path, overrides)
     sim = build_simulator(params.sim)
@@ -152,17 +153,19 @@ def run_offline(
     duration = float(params.sim.get("duration", 10.0) if duration_s is None else duration_s)
     n_steps = int(round(duration / sim.dt_s))
     joints = tuple(JOINT_NAMES)
-    controllers = [JointGPC(gpc_config_from_parameters(params.controllers[j], mode=mode)) for j in joints]
+    from gpc_controller.parameters import joint_loop_from_parameters
+
+    controllers = [joint_loop_from_parameters(params.controllers[j], mode=mode) for j in joints]
     columns = [reference.joint_index(j) for j in joints]
-    horizons = [c.config.N2 for c in controllers]
-    dt_ns = sim.dt_ns
+    for ctrl, col in zip(controllers, columns):
+        ctrl.set_reference(reference, col)
     n = len(joints)
     t_ns = np.zeros(n_steps + 1, dtype=np.int64)
     q = np.zeros((n_steps + 1, n))
     qd = np.zeros((n_steps + 1, n))
     tau = np.zeros((n_steps + 1, n))
     q_true = np.zeros((n_steps + 1, n)) if sim.measurement is not None else None
-    status = {j: np.zeros((n_steps, 7)) for j in joints}
+    status = {j: np.zeros((n_steps, 9)) for j in joints}
     cmd = np.zeros(n)
     if reset_at_step is not None and not 0 <= reset_at_step <= n_steps:
         raise OfflineError(f"reset_at_step={reset_at_step} must be within the run's steps 0..{n_steps}")
@@ -173,8 +176,8 @@ def run_offline(
         stamp = sim.t_ns
         q_m, qd_m = sim.measured()
         if k == reset_at_step:
-            for i, ctrl in enumerate(controllers):
-                ctrl.reset(float(q_m[i]), ctrl.last_u_nm, estimator=reset_estimator)
+            for ctrl in controllers:
+                ctrl.announce_reset(estimator=reset_estimator)
         t_ns[k] = stamp
         q[k] = q_m
         qd[k] = qd_m
@@ -184,8 +187,8 @@ def run_offline(
             tau[k] = tau[k - 1] if k else 0.0
             break
         for i, ctrl in enumerate(controllers):
-            yr = reference.sample_positions(columns[i], stamp, dt_ns, horizons[i])
-            step = ctrl.step(float(q_m[i]), yr)
+            answer = ctrl.step(stamp, float(q_m[i]), float(qd_m[i]), float(sim.last_tau_applied_nm[i]))
+            step = answer.result
             cmd[i] = step.u_nm
             row = status[joints[i]][k]
             row[0] = step.J
@@ -195,6 +198,8 @@ def run_offline(
             row[4] = step.u_nm
             row[5] = step.du_nm
             row[6] = step.fallback
+            row[7] = answer.reference_rad
+            row[8] = answer.error_rad
         tau[k] = sim.step(cmd)
     wall_s = time.perf_counter() - wall0
     t_s = t_ns * 1e-9
@@ -211,7 +216,7 @@ def run_offline(
         fields = {name: np.full(n_steps, np.nan) for name in STATUS_FIELDS}
         fields.update(mode=np.full(n_steps, mode_code), J=s[:, 0], iterations=s[:, 1], converged=s[:, 2],
                       solve_time_us=s[:, 3], u=s[:, 4], du=s[:, 5], fallback=s[:, 6],
-                      reference=q_ref[1:, i], error=q_ref[:-1, i] - q[:-1, i])
+                      reference=s[:, 7], error=s[:, 8])
         fields["t_s"] = t_s[:-1]
         status_out[j] = fields
     robot = sim.dynamics.robot

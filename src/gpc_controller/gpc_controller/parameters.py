@@ -15,6 +15,7 @@ from dataclasses import fields, replace
 from typing import Any, Mapping
 
 from gpc_controller.controller import MAX_HORIZON, MODES, GPCConfig, GPCConfigError
+from gpc_controller.joint_loop import CatchUpLimits, JointLoop
 from gpc_msgs_py.contract import JOINT_NAMES
 from gpc_msgs_py.params import ParamSpec, ParamTable
 
@@ -36,6 +37,7 @@ _INTS = frozenset({"N1", "N2", "Nu", "delay", "nr_max_iter"})
 _FIELD_TO_PARAM = {fld: name for name, fld in CONFIG_FIELDS.items()}
 _BIG = 1e300  # "no upper bound" in a ROS floating-point range (the descriptor needs a finite one)
 _INT_BIG = 2**31 - 1
+_CATCHUP = CatchUpLimits()
 
 
 def _ros_default(name: str) -> Any:
@@ -67,6 +69,13 @@ PARAMETERS = ParamTable("/gpc/*", [
               read_only=True, float_range=(1e-6, 10.0)),
     ParamSpec("model_file", "", "robot YAML whose actuator limits (robot.limits.effort_max_nm) bound u_min/u_max "
               "('' = share/puma_sim/config/puma560.yaml, the simulator's default)", read_only=True),
+    ParamSpec("catchup.velocity", _CATCHUP.velocity_rad_s, "catch-up: peak velocity, rad/s, of the offset a joint that (re)starts off its "
+              "reference removes on its way back to it (the reference's own motion comes on top)",
+              float_range=(1e-6, 1e3)),
+    ParamSpec("catchup.acceleration", _CATCHUP.acceleration_rad_s2, "catch-up: peak acceleration of that offset, rad/s^2",
+              float_range=(1e-6, 1e4)),
+    ParamSpec("catchup.threshold", _CATCHUP.threshold_rad, "catch-up: a (re)start closer than this to the reference (rad) joins it "
+              "directly", float_range=(0.0, 10.0)),
     _gpc("mode", "nr (Newton-Raphson, eqs. 20-25) or rls (RLS + analytic law, eqs. 10-19)", choices=tuple(MODES)),
     _gpc("N1", "minimum costing horizon of eq. (4), samples", int_range=(1, MAX_HORIZON)),
     _gpc("N2", f"maximum costing horizon of eq. (4), samples, in [N1, {MAX_HORIZON}]"),
@@ -99,6 +108,8 @@ enforces it through the descriptor); open bounds (``> 0``, ``< 1``) and bounds t
 parameters (``N1 <= N2``, ``Nu <= N2``, ``lambda``'s length, ``u_min < u_max``) are checked by
 :func:`config_from_parameters` (:meth:`GPCConfig.validate`)."""
 assert set(CONFIG_FIELDS) <= set(PARAMETERS)
+LOOP_PARAMETERS = ("dt", "reset_jump", "catchup.velocity", "catchup.acceleration", "catchup.threshold")
+"""The parameters of the per-state core (:class:`~gpc_controller.joint_loop.JointLoop`) that are not GPCConfig fields."""
 
 
 def parameter_default(name: str) -> Any:
@@ -178,3 +189,35 @@ def _with_parameter_names(message: str) -> str:
     if not named or named == [message.split("=", 1)[0]]:
         return message
     return f"{', '.join(named)}: {message}"
+
+
+def joint_loop_from_parameters(values: Mapping[str, Any], *, mode: str | None = None) -> JointLoop:
+    """The :class:`~gpc_controller.joint_loop.JointLoop` a ``gpc_node`` with these parameter values runs.
+
+    Parameters
+    ----------
+    values : Mapping[str, Any]
+        Parameter values (names of :data:`PARAMETERS`); missing ones take the declared defaults.
+    mode : str, optional
+        Replaces the ``mode`` parameter.
+
+    Raises
+    ------
+    GPCConfigError
+        Naming the parameter and value (as :func:`config_from_parameters`).
+    """
+    v = {**PARAMETERS.defaults(), **dict(values)}
+    if mode is not None:
+        v["mode"] = mode
+    for name in LOOP_PARAMETERS:
+        spec = PARAMETERS[name]
+        x = v[name]
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise GPCConfigError(f"{name}={x!r} must be a number")
+        try:
+            spec.check(float(x))
+        except ValueError as exc:
+            raise GPCConfigError(str(exc)) from None
+    cfg = config_from_parameters(v)
+    limits = CatchUpLimits(float(v["catchup.velocity"]), float(v["catchup.acceleration"]), float(v["catchup.threshold"]))
+    return JointLoop(cfg, dt_ns=int(round(float(v["dt"]) * 1e9)), reset_jump_rad=float(v["reset_jump"]), catchup=limits)
