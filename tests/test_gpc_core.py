@@ -230,8 +230,9 @@ def test_small_and_lapack_paths_agree_and_lu_solves() -> None:
         x = lubksb(LU, ludcmp(LU), b.tolist())
         np.testing.assert_allclose(A @ np.array(x), b, atol=1e-12)
     nr, c = _nr_problem(3, s=1e-3)
-    a = nr._solve_small(c.tolist(), [0.0] * 3)
-    b_ = nr._solve_numpy(c, np.zeros(3))
+    assert nr.small  # solve_floats takes the plain-float path
+    a = nr.solve_floats(c.tolist(), [0.0] * 3)
+    b_ = nr.solve_lapack(c, np.zeros(3))
     np.testing.assert_allclose(a[0], b_[0], atol=1e-12)
     assert a[1] == b_[1]
 
@@ -248,8 +249,14 @@ def test_saturating_reference_keeps_input_inside_limits() -> None:
 
 
 def test_nonfinite_solver_result_falls_back_to_clipped_analytic_law(monkeypatch: pytest.MonkeyPatch) -> None:
+    init = NewtonRaphson.__init__
+
+    def nan_solver(self: NewtonRaphson, *args: object, **kwargs: object) -> None:
+        init(self, *args, **kwargs)  # type: ignore[arg-type]
+        self.solve_floats = lambda c, U0: ([math.nan] * len(c), 3, False, math.nan)  # type: ignore[method-assign]
+
+    monkeypatch.setattr(NewtonRaphson, "__init__", nan_solver)
     ctl = JointGPC(GPCConfig(mode="nr", u_min=-5.0, u_max=5.0))
-    monkeypatch.setattr(ctl._nr, "solve_floats", lambda c, U0: ([math.nan, math.nan], 3, False, math.nan))
     st = ctl.step(0.0, np.full(10, 1.0))
     assert st.fallback and not st.converged
     p = predictor_matrices(CARIMAModel((-2.0, 1.0), (1e-7, 1e-7)), 1, 10, 2)

@@ -317,6 +317,11 @@ class NewtonRaphson:
             return np.array(U), it, conv, phi
         return self._solve_numpy(np.asarray(c, dtype=float), np.asarray(U0, dtype=float))
 
+    def solve_lapack(self, c: np.ndarray, U0: np.ndarray) -> tuple[np.ndarray, int, bool, float]:
+        """:meth:`solve` by the numpy/LAPACK iteration whatever ``Nu`` (what the plain-float path of
+        small ``Nu`` is checked against)."""
+        return self._solve_numpy(np.asarray(c, dtype=float), np.asarray(U0, dtype=float))
+
     def solve_floats(self, c: list[float], U0: list[float]) -> tuple[list[float], int, bool, float]:
         """:meth:`solve` on plain lists (the controller's per-step path; no array round trip for small Nu)."""
         if self.small:
