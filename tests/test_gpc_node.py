@@ -1,19 +1,24 @@
 """gpc_node in its own process: parameter service, lockstep answers, mode switch, holding a joint."""
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from gpc_bringup.param_client import CALL_ATTEMPTS, call_with_resend
-from gpc_msgs_py.contract import EFFORT_COMMANDS_TOPIC, JOINT_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC, status_topic
+from gpc_msgs_py.contract import (
+    DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, EXIT_CONFIG_ERROR, JOINT_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC,
+    status_topic,
+)
 from gpc_msgs_py.executables import resolve_executable
 from gpc_msgs_py.messages import make_joint_state, stamp_to_ns
 from gpc_msgs_py.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS, STATUS_QOS
@@ -30,9 +35,9 @@ NODE = "gpc_joint2"
 CALL_TIMEOUT_S = 15.0
 
 
-def _args(*extra: str) -> list[str]:
+def _args(*extra: str, lam: str = "1.0e-8") -> list[str]:
     return [str(resolve_executable("gpc_controller", "gpc_node")), "--ros-args", "-r", f"__node:={NODE}",
-            "-p", "joint:=joint2", "-p", f"model.b:=[{B!r}, {B!r}]", "-p", "lambda:=[1.0e-8]",
+            "-p", "joint:=joint2", "-p", f"model.b:=[{B!r}, {B!r}]", "-p", f"lambda:={lam}",
             "-p", "N2:=20", "-p", "Nu:=2", "-p", "u_min:=-50.0", "-p", "u_max:=50.0", "-p", "nr.s:=1.0e-12", *extra]
 
 
@@ -50,6 +55,10 @@ class _Harness:
         self.traj_pub = self.node.create_publisher(JointTrajectory, REFERENCE_TRAJECTORY_TOPIC, LATCHED_QOS)
         self.node.create_subscription(JointState, EFFORT_COMMANDS_TOPIC, self.cmds.append, COMMAND_QOS)
         self.node.create_subscription(JointState, status_topic("joint2"), self.status.append, STATUS_QOS)
+        self.diags: list[DiagnosticStatus] = []
+        self.node.create_subscription(
+            DiagnosticArray, DIAGNOSTICS_TOPIC,
+            lambda m: self.diags.extend(st for st in m.status if st.name == "gpc_node: joint2"), STATUS_QOS)
         self.set_cli = self.node.create_client(SetParameters, f"/{NODE}/set_parameters")
         self.get_cli = self.node.create_client(GetParameters, f"/{NODE}/get_parameters")
 
@@ -106,8 +115,25 @@ def test_parameters_validated_through_the_service(rclpy_context, start_node) -> 
     ok = h.set("N2", ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=30))
     assert ok.successful
     assert h.get("N2").integer_value == 30
+    # lambda: one number, or an array of 1 or Nu values (dynamically typed, validated as a whole)
+    assert h.get("lambda").double_value == 1e-8  # started with -p lambda:=1.0e-8
+    assert h.set("lambda", _dv(0.8)).successful
+    assert h.set("lambda", ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=[0.8, 0.9])).successful
+    bad = h.set("lambda", ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="big"))
+    assert not bad.successful and "lambda='big' must be a list of numbers" in bad.reason
+    bad = h.set("lambda", _dv(-1.0))
+    assert not bad.successful and "lambda=[-1.0, -1.0] must be finite and > 0" in bad.reason
+    assert list(h.get("lambda").double_array_value) == [0.8, 0.9]
+    # torque limits beyond joint 2's actuator (186.4 N m, robot.limits.effort_max_nm) are rejected
+    bad = h.set("u_max", _dv(500.0))
+    assert not bad.successful and f"u_max=500 of /{NODE} exceeds joint2's actuator limit 186.4 N m" in bad.reason
+    assert h.get("u_max").double_value == 50.0
     ro = h.set("joint", ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="joint3"))
     assert not ro.successful
+
+
+SWITCH_TOL_RAD = 2e-14  # achieved 2e-15 rad at the end of the 1.5 s hold; ~10x margin
+BUMP_TOL_NM = 5e-9  # achieved 4.3e-10 N m: the N-R to RLS switch is bumpless; ~10x margin
 
 
 def test_holds_set_point_answers_repeats_and_switches_mode(rclpy_context, start_node) -> None:
@@ -143,14 +169,15 @@ def test_holds_set_point_answers_repeats_and_switches_mode(rclpy_context, start_
     modes = [s.mode for s in st]
     assert modes[0] == "nr" and modes[-1] == "rls"
     assert all(s.iterations > 0 for s in st if s.mode == "nr")
-    assert abs(q - target) < 2e-3, f"joint at {q}, target {target}\n{proc.output[-2000:]}"
+    assert abs(q - target) < SWITCH_TOL_RAD, f"joint at {q}, target {target}\n{proc.output[-2000:]}"
     # the switch is bumpless: no torque jump at the switch beyond the ordinary step-to-step change
     us = np.array([s.u for s in st])
-    assert np.abs(np.diff(us[650:750])).max() < 1.0 + 3 * np.abs(np.diff(us[600:650])).max()
+    jump = np.abs(np.diff(us[650:750])).max()
+    assert jump < BUMP_TOL_NM, f"largest step-to-step torque change around the switch: {jump} N m"
 
 
 PAPER_YAML = Path(__file__).resolve().parents[1] / "src" / "gpc_bringup" / "config" / "paper.yaml"
-HOLD_TOL_RAD = 1e-4  # one encoder count; the nominal model and u_init hold joint 2 to ~1e-9 rad offline
+HOLD_TOL_RAD = 1e-8  # achieved ~1e-9 rad (the nominal model and u_init hold joint 2); ~10x margin
 
 
 def test_holds_joint2_against_the_real_simulator(rclpy_context, start_node, tmp_path: Path) -> None:
@@ -181,3 +208,58 @@ def test_holds_joint2_against_the_real_simulator(rclpy_context, start_node, tmp_
     q2 = np.array([m.position[list(m.name).index("joint2")] for _, m in sorted(by_stamp.items())])
     assert np.abs(q2 - q_set).max() < HOLD_TOL_RAD, f"max deviation {np.abs(q2 - q_set).max()}\n{ctl.output[-2000:]}"
     assert ctl.alive(), ctl.output[-2000:]
+
+
+@pytest.mark.parametrize("extra, lam, match", [
+    (["-p", "u_max:=500.0"], "1.0e-8", rf"u_max=500 of /{NODE} exceeds joint2's actuator limit 186\.4 N m"),
+    (["-p", "u_min:=-200.0"], "1.0e-8", rf"u_min=-200 of /{NODE} exceeds joint2's actuator limit -186\.4 N m"),
+    ([], "[1.0, 2.0, 3.0]", r"lambda has 3 values; needs 1 or Nu=2"),
+    ([], "-1.0", r"lambda=\[-1\.0, -1\.0\] must be finite and > 0"),
+])
+def test_bad_start_up_configuration_exits_2_with_one_line(start_node, extra: list[str], lam: str, match: str) -> None:
+    proc = start_node(_args(*extra, lam=lam))
+    wait_until(lambda: not proc.alive(), 30.0, "gpc_node to refuse its configuration")
+    assert proc.proc.returncode == EXIT_CONFIG_ERROR, proc.output[-2000:]
+    lines = [ln for ln in proc.output.splitlines() if "configuration error" in ln]
+    assert len(lines) == 1 and re.search(match, lines[0]), proc.output[-2000:]
+
+
+def test_params_file_without_a_block_for_the_node_is_refused(start_node) -> None:
+    """The launch line of the old docstring matches no block of paper.yaml (it would run on defaults)."""
+    proc = start_node([str(resolve_executable("gpc_controller", "gpc_node")), "--ros-args",
+                       "-r", "__node:=gpc_joint2", "-p", "joint:=joint2", "--params-file", str(PAPER_YAML)])
+    wait_until(lambda: not proc.alive(), 30.0, "gpc_node to refuse the parameter file")
+    assert proc.proc.returncode == EXIT_CONFIG_ERROR, proc.output[-2000:]
+    assert "parameter file " + str(PAPER_YAML) + " has no block for node /gpc_joint2" in proc.output, proc.output[-2000:]
+
+
+def test_a_node_in_the_namespace_without_its_joint_block_is_refused(start_node) -> None:
+    """/gpc/* applies to any node in /gpc, but only /gpc/jointN names its joint."""
+    proc = start_node([str(resolve_executable("gpc_controller", "gpc_node")), "--ros-args", "-r", "__ns:=/gpc",
+                       "-r", "__node:=gpc_joint1", "--params-file", str(PAPER_YAML)])
+    wait_until(lambda: not proc.alive(), 30.0, "gpc_node to refuse its configuration")
+    assert proc.proc.returncode == EXIT_CONFIG_ERROR, proc.output[-2000:]
+    lines = [ln for ln in proc.output.splitlines() if "configuration error" in ln]
+    assert lines == ["[GPCNode] configuration error: /gpc/gpc_joint1: joint='' must be one of "
+                     "['joint1', 'joint2', 'joint3', 'joint4', 'joint5', 'joint6']"], proc.output[-2000:]
+
+
+def test_without_a_reference_the_node_reports_error_every_second(rclpy_context, start_node) -> None:
+    proc = start_node(_args())
+    h = _Harness(rclpy_context)
+    wait_until(lambda: len(h.diags) >= 2, 20.0, "two diagnostics", h.spin)
+    assert all(d.level == DiagnosticStatus.ERROR and "no reference trajectory received" in d.message
+               for d in h.diags), [(d.level, d.message) for d in h.diags]
+    # a trajectory that lacks the node's joint is rejected, and the reason is reported
+    h.traj_pub.publish(ReferenceTrajectory.from_knots(["joint1"], 0, [0.0], [[0.0]], [[0.0]], [[0.0]]).to_msg())
+    n = len(h.diags)
+    wait_until(lambda: len(h.diags) > n and "joint 'joint2' is not in the trajectory" in h.diags[-1].message,
+               20.0, "diagnostics naming the rejected trajectory", h.spin)
+    assert h.diags[-1].level == DiagnosticStatus.ERROR
+    h.state_pub.publish(make_joint_state(["joint2"], 1_000_000, position=[0.0]))
+    h.publish_hold(0.0)
+    wait_until(lambda: h.diags[-1].level == DiagnosticStatus.WARN, 20.0, "diagnostics once the reference is there",
+               h.spin)  # WARN: the rejected trajectory is counted
+    assert "no reference trajectory received on /reference_trajectory; joint not controlled" in proc.output
+    assert ("rejected the trajectory on /reference_trajectory: joint 'joint2' is not in the trajectory "
+            "(joints=['joint1']): joint states are not answered") in proc.output

@@ -59,7 +59,14 @@ class GPCNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("gpc_node", **kwargs)
-        declare_parameters(self, PARAMETERS)
+        try:
+            declare_parameters(self, PARAMETERS)
+        except ConfigError:
+            if all(self.has_parameter(name) for name in PARAMETERS):
+                # Only the joint (declared last) is wrong: a node without its joint most likely got
+                # a params file written for other node names; say that, rather than that the joint is unset.
+                check_overrides(self, kwargs.get("cli_args"))
+            raise
         self._joint = str(self.get_parameter("joint").value)
         self._fqn = self.get_fully_qualified_name()
         try:

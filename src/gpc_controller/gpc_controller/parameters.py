@@ -61,7 +61,6 @@ def _gpc(name: str, description: str, **kw: Any) -> ParamSpec:
 
 
 PARAMETERS = ParamTable("/gpc/*", [
-    ParamSpec("joint", "", "controlled joint name (one node per joint)", read_only=True, choices=tuple(JOINT_NAMES)),
     ParamSpec("dt", 0.001, "controller sample time, s (must equal the simulator's)", read_only=True,
               float_range=(1e-6, 1.0)),
     ParamSpec("reset_jump", 2e-3, "a one-step change of the measured position's increment larger than this (rad) "
@@ -102,6 +101,9 @@ PARAMETERS = ParamTable("/gpc/*", [
     _gpc("nr.floor", "floor of the stop rule, N m, > 0"),
     _gpc("nr.max_iter", "Newton-Raphson iteration cap", int_range=(1, _INT_BIG)),
     _gpc("nr.barrier_eps", "epsilon inside the barrier denominators, N m, > 0"),
+    # Last: declare_parameters checks each value as it declares it, and a node refused for its joint
+    # has then declared everything else (so the override check can still run, see gpc_node).
+    ParamSpec("joint", "", "controlled joint name (one node per joint)", read_only=True, choices=tuple(JOINT_NAMES)),
 ])
 """Every parameter ``gpc_node`` declares. A range is given where the bound is fixed and closed (rclpy
 enforces it through the descriptor); open bounds (``> 0``, ``< 1``) and bounds that depend on other
