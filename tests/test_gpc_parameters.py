@@ -52,3 +52,11 @@ def test_bad_values_are_refused_naming_the_parameter(values: dict, match: str) -
 
 def test_all_zero_t_means_t_equals_one() -> None:
     assert config_from_parameters({"model.t": [0.0, 0.0]}).t == ()
+
+
+def test_offline_engine_refuses_torque_limits_beyond_the_actuators_as_the_node_does() -> None:
+    from gpc_bringup.offline import run_offline
+    from gpc_controller.limits import EffortLimitError
+
+    with pytest.raises(EffortLimitError, match=r"^u_max=500 of /gpc/joint3 exceeds joint3's actuator limit 89\.4 N m$"):
+        run_offline(PAPER_YAML, "nr", duration_s=0.01, overrides={"/gpc/joint3": {"u_max": 500.0}})

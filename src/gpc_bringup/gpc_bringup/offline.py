@@ -155,7 +155,9 @@ def run_offline(
     joints = tuple(JOINT_NAMES)
     from gpc_controller.parameters import joint_loop_from_parameters
 
-    controllers = [joint_loop_from_parameters(params.controllers[j], mode=mode) for j in joints]
+    # as gpc_node: torque limits beyond the actuator's are refused (EffortLimitError), not clipped
+    controllers = [joint_loop_from_parameters({"joint": j, **params.controllers[j]}, mode=mode, robot=sim.dynamics.robot)
+                   for j in joints]
     columns = [reference.joint_index(j) for j in joints]
     for ctrl, col in zip(controllers, columns):
         ctrl.set_reference(reference, col)

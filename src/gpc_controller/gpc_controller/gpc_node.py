@@ -14,9 +14,10 @@ Behaviour
 - Until a reference trajectory for its joint has arrived on ``/reference_trajectory`` the node does
   not answer states; it reports ERROR in ``/diagnostics`` every second with the reason, and logs it
   (throttled). A newer trajectory replaces the old one; one that lacks the node's joint is rejected.
-- Each new ``/joint_states`` message (stamp not seen last) is validated and stepped through the
-  per-state core :class:`~gpc_controller.joint_loop.JointLoop` (shared with the offline engine), and
-  answered on ``/effort_commands`` stamped with the state's stamp, plus a status message.
+- Each ``/joint_states`` message is validated and given to the per-state core
+  :class:`~gpc_controller.joint_loop.JointLoop` (shared with the offline engine). A new stamp is
+  stepped and answered on ``/effort_commands`` stamped with the state's stamp, plus a status message
+  (the tracked reference ``y_r(t + N1 dt)`` and error ``y_r(t) - y(t)``, catch-up included).
 - A repeated stamp is answered with the same command; the estimator and solver do not run again.
 - A stamp going backwards is a simulator restart: the core restarts from the new position with
   ``u_init`` as the input at rest and the RLS estimate reset to its prior. A one-step change of the
@@ -41,7 +42,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from gpc_controller.controller import GPCConfigError
-from gpc_controller.limits import check_effort_limits, load_robot_limits
+from gpc_controller.limits import EffortLimitError, load_robot_limits
 from gpc_controller.parameters import PARAMETERS, joint_loop_from_parameters
 from gpc_msgs_py.contract import (
     DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, JOINT_NAMES, JOINT_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC,
@@ -53,6 +54,7 @@ from gpc_msgs_py.node_runtime import ConfigError, Rejections, check_overrides, d
 from gpc_msgs_py.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS, STATUS_QOS
 from gpc_msgs_py.status import StatusEncoder
 from gpc_msgs_py.trajectory import ReferenceTrajectory, TrajectoryError
+
 
 class GPCNode(Node):
     """One joint's GPC controller node (see the module docstring)."""
@@ -71,8 +73,9 @@ class GPCNode(Node):
         self._fqn = self.get_fully_qualified_name()
         try:
             self._limits = load_robot_limits(str(self.get_parameter("model_file").value))
-            loop = joint_loop_from_parameters(self._values({}))
-            check_effort_limits(loop.config.u_min, loop.config.u_max, self._joint, self._limits, node=self._fqn)
+            loop = joint_loop_from_parameters(self._values({}), robot=self._limits, node=self._fqn)
+        except EffortLimitError as exc:  # names the node already
+            raise ConfigError(str(exc)) from None
         except (GPCConfigError, TypeError, ValueError) as exc:
             raise ConfigError(f"{self._fqn}: {exc}") from None
         # Refuse undeclared overrides and a params file without a block for this node before anything
@@ -128,8 +131,7 @@ class GPCNode(Node):
         if not overrides:
             return SetParametersResult(successful=True)
         try:
-            cand = joint_loop_from_parameters(self._values(overrides))
-            check_effort_limits(cand.config.u_min, cand.config.u_max, self._joint, self._limits, node=self._fqn)
+            cand = joint_loop_from_parameters(self._values(overrides), robot=self._limits, node=self._fqn)
         except (GPCConfigError, TypeError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self._loop.catchup_limits = cand.catchup_limits

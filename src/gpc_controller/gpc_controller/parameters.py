@@ -16,6 +16,7 @@ from typing import Any, Mapping
 
 from gpc_controller.controller import MAX_HORIZON, MODES, GPCConfig, GPCConfigError
 from gpc_controller.joint_loop import CatchUpLimits, JointLoop
+from gpc_controller.limits import RobotLimits, check_effort_limits
 from gpc_msgs_py.contract import JOINT_NAMES
 from gpc_msgs_py.params import ParamSpec, ParamTable
 
@@ -193,7 +194,8 @@ def _with_parameter_names(message: str) -> str:
     return f"{', '.join(named)}: {message}"
 
 
-def joint_loop_from_parameters(values: Mapping[str, Any], *, mode: str | None = None) -> JointLoop:
+def joint_loop_from_parameters(values: Mapping[str, Any], *, mode: str | None = None,
+                               robot: RobotLimits | None = None, node: str | None = None) -> JointLoop:
     """The :class:`~gpc_controller.joint_loop.JointLoop` a ``gpc_node`` with these parameter values runs.
 
     Parameters
@@ -202,11 +204,17 @@ def joint_loop_from_parameters(values: Mapping[str, Any], *, mode: str | None = 
         Parameter values (names of :data:`PARAMETERS`); missing ones take the declared defaults.
     mode : str, optional
         Replaces the ``mode`` parameter.
+    robot : RobotDescription or Mapping[str, float], optional
+        When given, ``u_min``/``u_max`` are checked against the actuator limit of ``values["joint"]``
+        (:func:`~gpc_controller.limits.check_effort_limits`), as ``gpc_node`` checks them.
+    node : str, optional
+        How messages name the controller (default ``/gpc/<joint>``).
 
     Raises
     ------
     GPCConfigError
-        Naming the parameter and value (as :func:`config_from_parameters`).
+        Naming the parameter and value (as :func:`config_from_parameters`);
+        :class:`~gpc_controller.limits.EffortLimitError` for limits beyond the actuator's.
     """
     v = {**PARAMETERS.defaults(), **dict(values)}
     if mode is not None:
@@ -221,5 +229,7 @@ def joint_loop_from_parameters(values: Mapping[str, Any], *, mode: str | None = 
         except ValueError as exc:
             raise GPCConfigError(str(exc)) from None
     cfg = config_from_parameters(v)
+    if robot is not None:
+        check_effort_limits(cfg.u_min, cfg.u_max, str(v["joint"]), robot, node=node)
     limits = CatchUpLimits(float(v["catchup.velocity"]), float(v["catchup.acceleration"]), float(v["catchup.threshold"]))
     return JointLoop(cfg, dt_ns=int(round(float(v["dt"]) * 1e9)), reset_jump_rad=float(v["reset_jump"]), catchup=limits)
