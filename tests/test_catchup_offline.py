@@ -41,6 +41,7 @@ class OutageRun:
     restart_k: int
     catch_up: CatchUp | None
     saturation_counts: np.ndarray
+    safety_trip: object  # puma_sim.safety.SafetyTrip or None
 
 
 def run_outage(victim: str, mode: str = "nr", overrides: dict | None = None) -> OutageRun:
@@ -91,7 +92,7 @@ def run_outage(victim: str, mode: str = "nr", overrides: dict | None = None) -> 
     q_ref = np.column_stack([reference.sample(t_s, c)[0] for c in columns])
     tau_max = np.asarray(sim.dynamics.robot.tau_max_nm, dtype=float)
     u_lim = np.array([min(loops[i].config.u_max, -loops[i].config.u_min, tau_max[i]) for i in range(len(joints))])
-    return OutageRun(t_s, q, q_ref, u_cmd, u_lim, restart_k, catch, sim.saturation_counts.copy())
+    return OutageRun(t_s, q, q_ref, u_cmd, u_lim, restart_k, catch, sim.saturation_counts.copy(), stepper.safety.trip)
 
 
 def overshoot(run: OutageRun, i: int) -> tuple[float, float]:
@@ -116,18 +117,22 @@ def test_restarted_controller_catches_up_without_overshoot_or_saturation(victim:
     peak = np.nanmax(np.abs(after), axis=0)
     assert np.all(peak < 0.9 * run.u_limit), f"commanded |u| peaks {peak} N m vs limits {run.u_limit}"
     assert np.all(run.saturation_counts == 0)
+    assert run.safety_trip is None
     # back on the reference within the catch-up's duration plus 1 s, to the lockstep run's accuracy
     end = run.restart_k + run.catch_up.duration_ns // 1_000_000 + 1000
     assert end < len(run.t_s)
     np.testing.assert_allclose(run.q[end:, i], run.q_ref[end:, i], atol=1e-6)
 
 
-def test_without_catch_up_the_restart_overshoots() -> None:
-    """The fault is real: with the catch-up disabled (threshold 10 rad) the same restart overshoots."""
+def test_without_catch_up_the_restart_is_bang_bang() -> None:
+    """The fault is real: with the catch-up disabled (threshold 10 rad) the same restart drives joints 3
+    and 2 to their torque limits and joint 3 beyond its velocity limit, and the simulator's safety layer
+    stops the arm (before the safety layer existed it overshot by 0.086 rad on the 0.126 rad gap)."""
     run = run_outage("joint3", overrides={"catchup.threshold": 10.0})
-    gap, over = overshoot(run, JOINT_NAMES.index("joint3"))
     assert run.catch_up is None
-    assert over > 0.25 * abs(gap)
+    peak = np.nanmax(np.abs(run.u_cmd[run.restart_k:]), axis=0)
+    assert np.all(peak[1:3] >= 0.9999 * run.u_limit[1:3]), f"peaks {peak} N m, limits {run.u_limit}"  # on the barrier
+    assert run.safety_trip is not None and "joint3 velocity" in run.safety_trip.reason
 
 
 def test_catch_up_segment_meets_its_bounds_and_the_reference() -> None:

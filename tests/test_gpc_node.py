@@ -58,7 +58,9 @@ class _Harness:
         self.diags: list[DiagnosticStatus] = []
         self.node.create_subscription(
             DiagnosticArray, DIAGNOSTICS_TOPIC,
-            lambda m: self.diags.extend(st for st in m.status if st.name == "gpc_node: joint2"), STATUS_QOS)
+            lambda m: self.diags.extend(st for st in m.status if st.name == "gpc_node: joint2"
+                                        and any(kv.key == "node" and kv.value == f"/{NODE}" for kv in st.values)),
+            STATUS_QOS)
         self.set_cli = self.node.create_client(SetParameters, f"/{NODE}/set_parameters")
         self.get_cli = self.node.create_client(GetParameters, f"/{NODE}/get_parameters")
 

@@ -7,7 +7,8 @@ detection, reference window with catch-up, status fields) run in the order the l
 
 1. the simulator's state ``k`` is measured (``ArmSimulator.measured``) — what ``/joint_states`` carries;
 2. each controller samples ``y_r(t_k + j dt)``, ``j = 0..N2``, at its own ``dt``, and computes ``u_k``;
-3. the simulator applies (saturates) the six commands and steps once.
+3. the simulator applies (saturates) the six commands and steps once, through the same safety layer
+   as the node (:class:`puma_sim.safety.SafetyLayer`: beyond a joint limit the arm is braked).
 
 The parameters come from the same ROS parameter file the nodes read, resolved as rcl resolves it
 (:mod:`gpc_bringup.params_file`). Uses: tests, sweeps (``gpc_experiment --offline --sweep FILE``),
@@ -147,14 +148,16 @@ def run_offline(
     restarts its histories from the new state and catches up with its reference, keeping its estimate
     unless ``reset_estimator`` (what a stamp going back, i.e. a restarted simulator, does).
     """
+    from gpc_controller.parameters import joint_loop_from_parameters
+    from puma_sim.safety import SafetyLayer
+
     params = load_experiment(config_path, overrides)
     sim = build_simulator(params.sim)
+    safety = SafetyLayer(sim)
     reference = build_reference(params.trajectory)
     duration = float(params.sim.get("duration", 10.0) if duration_s is None else duration_s)
     n_steps = int(round(duration / sim.dt_s))
     joints = tuple(JOINT_NAMES)
-    from gpc_controller.parameters import joint_loop_from_parameters
-
     # as gpc_node: torque limits beyond the actuator's are refused (EffortLimitError), not clipped
     controllers = [joint_loop_from_parameters({"joint": j, **params.controllers[j]}, mode=mode, robot=sim.dynamics.robot)
                    for j in joints]
@@ -175,6 +178,7 @@ def run_offline(
     for k in range(n_steps + 1):
         if k == reset_at_step:
             sim.reset()
+            safety.release()
         stamp = sim.t_ns
         q_m, qd_m = sim.measured()
         if k == reset_at_step:
@@ -202,7 +206,7 @@ def run_offline(
             row[6] = step.fallback
             row[7] = answer.reference_rad
             row[8] = answer.error_rad
-        tau[k] = sim.step(cmd)
+        tau[k] = safety.step(sim, cmd)
     wall_s = time.perf_counter() - wall0
     t_s = t_ns * 1e-9
     q_ref = np.zeros_like(q)
@@ -230,6 +234,7 @@ def run_offline(
         move_end_s=reference.end_time_ns * 1e-9, status=status_out, q_true_rad=q_true,
     )
     run.wall_time_s = wall_s  # type: ignore[attr-defined]
+    run.safety_trip = safety.trip  # type: ignore[attr-defined]
     return run
 
 
