@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 import yaml
 
-from gpc_bringup.offline import SWEEP_METRICS, load_experiment, run_sweep
+from gpc_bringup.offline import load_experiment, run_sweep
+from gpc_bringup.sweep import METRIC_COLUMNS
 from gpc_msgs_py.executables import share_file
 
 PAPER = "config/paper.yaml"
@@ -91,18 +92,20 @@ def test_sweep_path_writes_one_row_per_point(tmp_path: Path) -> None:
     sweep.write_text(yaml.safe_dump(SMALL_GRID))
     out = tmp_path / "out" / "sweep.csv"
     rows = run_sweep([share_file("gpc_bringup", PAPER)], sweep, out)
-    assert [(r["mode"], r["puma_sim:payload_mass"]) for r in rows] == [
+    assert [(r["mode"], float(r["puma_sim:payload_mass"])) for r in rows] == [
         ("nr", 0.0), ("nr", 10.0), ("rls", 0.0), ("rls", 10.0)]
     with out.open() as fh:
         written = list(csv.DictReader(fh))
     assert len(written) == len(rows)
     for row, line in zip(rows, written):
-        for m in SWEEP_METRICS:
+        assert np.isnan(row["final_error_true_rad_max"]), "no sensor model: there is no separate true error"
+        for m in (m for m in METRIC_COLUMNS if m != "final_error_true_rad_max"):
             assert np.isfinite(row[m]), f"{m} of {row}"
             assert float(line[m]) == row[m], f"{m}: CSV {line[m]} against {row[m]}"
+        assert row["error"] == "" and row["valid"] in (1, True, "1"), row
         # the largest tracking error of the payload sweep comes in its first second (the 5 kg
         # models and u_init meet another load): 4.8e-4 / 2.9e-3 rad achieved; nothing at a limit
-        assert row["track_max_run_max_rad"] <= PAYLOAD_BOUNDS[row["mode"]][1]
-        assert row["track_max_run_max_rad"] >= 1e-5, "off-nominal payload: the start cannot be bumpless"
-        assert row["time_at_limit_max_s"] == 0.0
-        assert 60.0 <= row["effort_max_abs_max_nm"] <= 186.4
+        assert row["track_max_run_rad"] <= PAYLOAD_BOUNDS[row["mode"]][1]
+        assert row["track_max_run_rad"] >= 1e-5, "off-nominal payload: the start cannot be bumpless"
+        assert row["time_at_limit_s"] == 0.0
+        assert 60.0 <= row["effort_max_abs_nm"] <= 186.4

@@ -28,6 +28,7 @@ setup(
             'gpc_nominal_models = gpc_bringup.nominal_models:main',
             'gpc_param = gpc_bringup.param_client:main',
             'foxglove_bridge = gpc_bringup.foxglove_bridge:main',
+            'gpc_param_docs = gpc_bringup.param_docs:main',
         ],
     },
 )

@@ -53,6 +53,9 @@ class ParamSpec:
         Allowed string values (checked by :meth:`check`, stated in the descriptor's constraints).
     dynamic_typing : bool
         The parameter accepts more than one ROS type (e.g. a scalar or an array).
+    ros_type : str, optional
+        The ROS type name for the documentation where the default cannot show it (an empty list has
+        no element type): ``"string_array"``.
     """
 
     name: str
@@ -63,6 +66,7 @@ class ParamSpec:
     int_range: tuple[int, int] | None = None
     choices: tuple[str, ...] | None = None
     dynamic_typing: bool = False
+    ros_type: str | None = None
 
     @property
     def constraints(self) -> str:
@@ -74,6 +78,8 @@ class ParamSpec:
     @property
     def type_name(self) -> str:
         """ROS type name of the default (``double``, ``string_array``, …)."""
+        if self.ros_type is not None:
+            return self.ros_type
         base = {bool: "bool", int: "integer", float: "double", str: "string"}
         if isinstance(self.default, (list, tuple)):
             elem = type(self.default[0]) if self.default else float

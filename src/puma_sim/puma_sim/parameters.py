@@ -30,7 +30,7 @@ PARAMETERS = ParamTable("/puma_sim", [
     ParamSpec("duration", 10.0, "simulated time to run (s); 0 = until stopped", read_only=True,
               float_range=(0.0, 1e6)),
     ParamSpec("initial_positions", list(Q_INITIAL_TABLE_II),
-              "initial joint angles (rad), one per joint, within the joint limits; default seed Table II",
+              "initial joint angles (rad), one per joint, within the joint limits; default: the initial angles of Table II (Durmus et al. 2008)",
               read_only=True),
     ParamSpec("model_file", "", "robot YAML ('' = share/puma_sim/config/puma560.yaml)", read_only=True),
     ParamSpec("payload_mass", 5.0, "point mass at the flange (kg)", read_only=True, float_range=(0.0, 50.0)),
@@ -56,7 +56,7 @@ PARAMETERS = ParamTable("/puma_sim", [
               float_range=(0.001, 10.0)),
     ParamSpec("wait_for_subscribers", [],
               "start gate: entries 'topic:count'; state 0 waits until each topic has count subscriptions",
-              read_only=True, dynamic_typing=True),
+              read_only=True, dynamic_typing=True, ros_type="string_array"),
     ParamSpec("start_settle", 0.2, "wall time (s) waited after the start gate opens", read_only=True,
               float_range=(0.0, 60.0)),
     ParamSpec("clock_every", 1, "publish /clock every N states (>= 1); every node with use_sim_time receives "
