@@ -28,7 +28,7 @@ MIN_GAP_RAD = 0.02
 FINAL_TOL_RAD = 1e-6
 
 
-def test_restarted_controller_catches_up_mid_move(start_node, observer: Observer, tmp_path: Path) -> None:
+def test_restarted_controller_catches_up_mid_move(start_node, observer: Observer, tmp_path: Path) -> None:  # noqa: F811
     params = write_params(tmp_path, "nr", 60.0, move_time_s=4.0)
     procs = start_stack(start_node, params, observer)
     observer.wait_step(FAULT_K)

@@ -160,7 +160,6 @@ def test_holds_set_point_answers_repeats_and_switches_mode(rclpy_context, start_
         else:
             u = h.answer(stamp, q)
         if k == 10:  # a repeated stamp gets the very same command
-            n = len(h.status)
             assert h.answer(stamp, q) == u
         if k == 700:
             assert h.set("mode", ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="rls")).successful

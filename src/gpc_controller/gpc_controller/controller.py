@@ -16,8 +16,7 @@ from __future__ import annotations
 import math
 import numbers
 import time
-from dataclasses import dataclass, field, replace
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,7 +25,7 @@ from gpc_controller.minimizers import (
     CholeskyFactor, NewtonRaphson, SolverError, _potrf, _potrs, quadratic_in_u,
 )
 from gpc_controller.predictor import free_response_matrix, free_response_t, predictor_matrices, step_response_fast
-from gpc_controller.rls import RLSError, RLSEstimator
+from gpc_controller.rls import RLSEstimator
 
 MODES = ("nr", "rls")
 MAX_HORIZON = 1000
