@@ -120,6 +120,11 @@ trajectory_publisher:
     model.b: [2.5759254012003812e-06, 2.5759254012003812e-06]  # generated
     u_init: 0.0                      # generated
 
+robot_state_publisher:
+  ros__parameters:
+    publish_frequency: 100.0        # /tf at 100 Hz of simulated time (every 10th 1 kHz state)
+    robot_description: ""           # "" = share/puma_sim/urdf/puma560.urdf, generated from puma560.yaml
+
 mcap_recorder:
   ros__parameters:
     use_sim_time: false            # log_time = wall receive time, as `ros2 bag record` without --use-sim-time; the

@@ -37,11 +37,13 @@ from gpc_msgs_py.contract import (
     JOINT_STATES_TOPIC,
     REFERENCE_STATES_TOPIC,
     REFERENCE_TRAJECTORY_TOPIC,
+    ROBOT_DESCRIPTION_TOPIC,
+    TF_TOPIC,
     TRUE_JOINT_STATES_TOPIC,
     status_topic,
 )
 from gpc_msgs_py.contract import (  # noqa: F401  (re-exported for the launcher)
-    CONTROLLER_NAMESPACE, RECORDER_NODE, SIM_NODE, TRAJECTORY_NODE, controller_node,
+    CONTROLLER_NAMESPACE, RECORDER_NODE, SIM_NODE, STATE_PUBLISHER_NODE, TRAJECTORY_NODE, controller_node,
 )
 
 CONTROLLER_NODES: tuple[str, ...] = tuple(controller_node(j) for j in JOINT_NAMES)
@@ -50,15 +52,11 @@ SIM_TOPICS: tuple[str, ...] = (JOINT_STATES_TOPIC, CLOCK_TOPIC, FLANGE_POSE_TOPI
                                DIAGNOSTICS_TOPIC)
 """Topics the simulator publishes (contract topic table)."""
 STACK_TOPICS: tuple[str, ...] = (JOINT_STATES_TOPIC, EFFORT_COMMANDS_TOPIC, REFERENCE_TRAJECTORY_TOPIC,
-                                 REFERENCE_STATES_TOPIC, *(status_topic(j) for j in JOINT_NAMES))
+                                 REFERENCE_STATES_TOPIC, TF_TOPIC, ROBOT_DESCRIPTION_TOPIC,
+                                 *(status_topic(j) for j in JOINT_NAMES))
 """Topics published by the nodes started before the simulator, or subscribed by them."""
 
-NODE_CLASSES: dict[str, str] = {
-    SIM_NODE: "puma_sim.sim_node:PumaSimNode",
-    TRAJECTORY_NODE: "trajectory_publisher.publisher_node:TrajectoryPublisherNode",
-    RECORDER_NODE: "gpc_bringup.recorder_node:McapRecorderNode",
-    **{name: "gpc_controller.gpc_node:GPCNode" for name in CONTROLLER_NODES},
-}
+from gpc_bringup.topology import NODE_CLASSES  # noqa: E402
 
 
 class StackStartError(RuntimeError):
@@ -221,6 +219,7 @@ def run_composed(params_file: Path, *, gate_from_graph: bool = True, start_timeo
         # composed recorder stores publish_time = log_time.
         recorder = build(RECORDER_NODE, [Parameter("source_timestamps", Parameter.Type.BOOL, False)])
         build(TRAJECTORY_NODE)
+        build(STATE_PUBLISHER_NODE)
         for name in CONTROLLER_NODES:
             build(name)
         overrides = None

@@ -18,31 +18,19 @@ Every failure is an :class:`gpc_bringup.errors.ExperimentConfigError` with a one
 """
 from __future__ import annotations
 
-import functools
 import math
 from typing import Any, Mapping
 
 import yaml
 
 from gpc_bringup.errors import ExperimentConfigError
-from gpc_msgs_py.contract import JOINT_NAMES, RECORDER_NODE, SIM_NODE, TRAJECTORY_NODE, controller_node
+from gpc_msgs_py.contract import CONTROLLER_NAMESPACE, SIM_NODE, TRAJECTORY_NODE
 from gpc_msgs_py.params import ParamSpec, ParamTable, UnknownParameterError, check_known, closest
 from gpc_msgs_py.params_file import ParamFileError, key_matches, name_segments, node_parameters
 
-CONTROLLERS: tuple[str, ...] = tuple(controller_node(j) for j in JOINT_NAMES)
-STACK_NODES: tuple[str, ...] = (SIM_NODE, TRAJECTORY_NODE, RECORDER_NODE, *CONTROLLERS)
-"""Fully qualified names of every node ``gpc_experiment`` starts."""
+from gpc_bringup.topology import STACK_NODES, parameter_tables as _tables  # noqa: E402,F401
 
-
-@functools.lru_cache(maxsize=None)
-def _tables() -> dict[str, ParamTable]:
-    from gpc_bringup.recorder_parameters import PARAMETERS as recorder
-    from gpc_controller.parameters import PARAMETERS as controller
-    from puma_sim.parameters import PARAMETERS as sim
-    from trajectory_publisher.parameters import PARAMETERS as trajectory
-
-    return {SIM_NODE: sim, TRAJECTORY_NODE: trajectory, RECORDER_NODE: recorder,
-            **{name: controller for name in CONTROLLERS}}
+CONTROLLERS: tuple[str, ...] = tuple(n for n in STACK_NODES if n.startswith(CONTROLLER_NAMESPACE + "/"))
 
 
 def node_table(fqn: str) -> ParamTable:

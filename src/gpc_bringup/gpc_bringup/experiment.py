@@ -81,6 +81,7 @@ from gpc_bringup.composed import (
     CONTROLLER_NODES,
     RECORDER_NODE,
     SIM_NODE,
+    STATE_PUBLISHER_NODE,
     TRAJECTORY_NODE,
     StackStartError,
     check_ready,
@@ -105,16 +106,10 @@ from gpc_bringup.supervise import (  # noqa: F401  (re-exported)
     summary, supervise,
 )
 from gpc_bringup import supervise as _supervision
+from gpc_bringup.topology import NODE_EXECUTABLES  # noqa: F401  (re-exported)
 
 EXIT_USAGE = EXIT_CONFIG_ERROR
 MODES: tuple[str, ...] = ("nr", "rls")
-CONTROLLER_PACKAGE = ("gpc_controller", "gpc_node")
-NODE_EXECUTABLES: dict[str, tuple[str, str]] = {
-    SIM_NODE: ("puma_sim", "puma_sim"),
-    TRAJECTORY_NODE: ("trajectory_publisher", "trajectory_publisher"),
-    RECORDER_NODE: ("gpc_bringup", "mcap_recorder"),
-    **{name: CONTROLLER_PACKAGE for name in CONTROLLER_NODES},
-}
 
 
 # --------------------------------------------------------------------------------------------
@@ -226,6 +221,23 @@ def sim_duration(doc: dict[str, Any]) -> float | None:
 # gpc_bringup.supervise and gpc_bringup.graph_guard; re-exported here)
 
 
+def _foxglove_node() -> str:
+    from gpc_bringup.foxglove_bridge import BRIDGE_NODE
+
+    return BRIDGE_NODE
+
+
+def _foxglove_process(log_dir: Path) -> ManagedProcess:
+    """The live Foxglove bridge beside the run (``--foxglove``), on sim time, outside the run's parameter file."""
+    from gpc_msgs_py.executables import resolve_executable
+
+    exe = resolve_executable("gpc_bringup", "foxglove_bridge")
+    from gpc_bringup.foxglove_bridge import BRIDGE_NODE
+
+    return ManagedProcess(BRIDGE_NODE, [str(exe), "--ros-args", "-p", "use_sim_time:=true"],
+                          log_dir / "foxglove_bridge.log", fqn=BRIDGE_NODE)
+
+
 def _node_process(fqn: str, params: Path, log_dir: Path) -> ManagedProcess:
     from gpc_msgs_py.executables import resolve_executable
 
@@ -270,11 +282,14 @@ def run_one(ctx: RunContext, mode: str) -> RunResult:
         else:
             recorder = _node_process(RECORDER_NODE, params, log_dir)
             traj = _node_process(TRAJECTORY_NODE, params, log_dir)
+            state_pub = _node_process(STATE_PUBLISHER_NODE, params, log_dir)
             ctrls = [_node_process(n, params, log_dir) for n in CONTROLLER_NODES]
             sim_proc = _node_process(SIM_NODE, params, log_dir)
-            others = [recorder, traj, *ctrls]
-            groups = [[sim_proc], [traj, *ctrls], [recorder]]
-            for p in others:
+            others = [recorder, traj, state_pub, *ctrls]
+            # A visualiser is not part of the run: it is stopped with the others but not supervised.
+            viewers = [_foxglove_process(log_dir)] if ctx.foxglove else []
+            groups = [[sim_proc], [traj, state_pub, *ctrls, *viewers], [recorder]]
+            for p in [*others, *viewers]:
                 p.start(env)
             _write_pids(run_dir, others)
             print(f"[{mode}] started {len(others)} nodes; waiting for the graph", file=sys.stderr, flush=True)
@@ -384,6 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds without simulator progress before the run is declared failed (default 30)")
     p.add_argument("--grace", type=float, default=10.0, metavar="S",
                    help="seconds a node has to stop after SIGINT before SIGKILL (default 10)")
+    p.add_argument("--foxglove", action="store_true",
+                   help="serve the live graph to Foxglove on ws://127.0.0.1:8765 (foxglove_bridge) during the run")
     p.add_argument("--no-report", action="store_true", help="skip the report files (the runs are still judged)")
     p.add_argument("--allow-short", action="store_true",
                    help="a run that ends before the reference motion ends (e.g. a short --duration) is not invalid; "
@@ -539,11 +556,13 @@ def run_live(args: argparse.Namespace, config_path: Sequence[Path], doc: dict[st
         print(f"gpc_experiment: ROS_DOMAIN_ID={domain}"
               f"{' (localhost only)' if args.domain_id is None else ''}, config {' + '.join(map(str, config_path))}, out {args.out}",
               file=sys.stderr, flush=True)
+        foxglove = (_foxglove_node(),) if args.foxglove else ()
         ctx = RunContext(config=doc, out=args.out, env=env, domain_id=domain, monitor=monitor, stop=stop,
                          duration_s=args.duration, realtime=args.realtime, composed=args.composed,
                          start_timeout_s=args.start_timeout, stall_timeout_s=args.stall_timeout, grace_s=args.grace,
                          respawn_max=args.respawn_max, respawn_delay_s=args.respawn_delay,
-                         max_uncontrolled_s=args.max_uncontrolled, allowed_nodes=tuple(args.allow_node))
+                         max_uncontrolled_s=args.max_uncontrolled, allowed_nodes=tuple(args.allow_node) + foxglove,
+                         foxglove=bool(foxglove))
         results: list[RunResult] = []
         invalid: tuple[str, str] | None = None
         try:

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_OK, EXIT_RUN_FAILED
+from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_OK, EXIT_RUN_FAILED, STACK
 from gpc_msgs_py.params import ParamTable
 
 HEADER = """# Parameters of the stack's nodes
@@ -24,16 +24,14 @@ experiment runs with are in `src/gpc_bringup/config/paper.yaml`.
 
 
 def node_tables() -> list[tuple[str, str, ParamTable]]:
-    """(executable, node name, table) for every node of the stack, in start-up order."""
-    from gpc_bringup.recorder_parameters import PARAMETERS as recorder
-    from gpc_controller.parameters import PARAMETERS as controller
-    from puma_sim.parameters import PARAMETERS as sim
-    from puma_sim.state_publisher_parameters import PARAMETERS as state_publisher
-    from trajectory_publisher.parameters import PARAMETERS as trajectory
+    """(executable, node name, table) for every kind of node of the stack, in the topology's order."""
+    from gpc_bringup.topology import parameter_tables
 
-    return [("puma_sim", sim.label, sim), ("gpc_node", "/gpc/<joint>", controller),
-            ("trajectory_publisher", trajectory.label, trajectory), ("mcap_recorder", recorder.label, recorder),
-            ("robot_state_publisher", state_publisher.label, state_publisher)]
+    seen: dict[str, tuple[str, str, ParamTable]] = {}
+    for node in STACK:
+        table = parameter_tables()[node.fqn]
+        seen.setdefault(node.executable, (node.executable, table.label, table))
+    return list(seen.values())
 
 
 def render() -> str:

@@ -33,15 +33,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
-from gpc_bringup.composed import CONTROLLER_NODES, RECORDER_NODE, SIM_NODE, TRAJECTORY_NODE
 from gpc_bringup.graph_guard import GHOST_TOLERANCE_S, find_intrusions, intrusion_message
 from gpc_bringup.monitor import ProgressMonitor, invalid_reason, invalid_reason_from_log, uncontrolled_s
 from gpc_bringup.supervisor import ManagedProcess, describe_exit
 from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_RUN_INVALID, SimDiag
 
-RESPAWNED_NODES: tuple[str, ...] = (TRAJECTORY_NODE, *CONTROLLER_NODES)
+from gpc_bringup.topology import RESPAWNED_NODES, STACK_NODES  # noqa: E402
 """Nodes the launcher respawns when they die; any other node dying fails the run."""
-OWN_NODES: tuple[str, ...] = (SIM_NODE, TRAJECTORY_NODE, RECORDER_NODE, *CONTROLLER_NODES)
+OWN_NODES: tuple[str, ...] = STACK_NODES
 GUARD_PERIOD_S = 1.0
 """Seconds between two graph checks for intruders."""
 DISCOVERY_S = 1.0
@@ -110,6 +109,8 @@ class RunContext:
     max_uncontrolled_s: float = DEFAULT_MAX_UNCONTROLLED_S
     allowed_nodes: tuple[str, ...] = ()
     """Nodes outside the run that may use its topics (``--allow-node``)."""
+    foxglove: bool = False
+    """Start the live Foxglove bridge beside the run (``--foxglove``)."""
     ghosts: dict[str, float] = field(default_factory=dict)
     """Node name -> ``time.monotonic()`` until which one duplicate of it is taken for a ghost."""
 

@@ -21,6 +21,7 @@ topic                        type                               QoS             
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Final
 
 JOINT_NAMES: Final[tuple[str, ...]] = ("joint1", "joint2", "joint3", "joint4", "joint5", "joint6")
@@ -61,10 +62,48 @@ RECORDER_NODE: Final = "/mcap_recorder"
 CONTROLLER_NAMESPACE: Final = "/gpc"
 
 
+STATE_PUBLISHER_NODE: Final = "/robot_state_publisher"
+TF_TOPIC: Final = "/tf"
+ROBOT_DESCRIPTION_TOPIC: Final = "/robot_description"
+
+
 def controller_node(joint: str) -> str:
     """Return the fully qualified name of the controller of ``joint``, ``/gpc/<joint>``."""
     check_joint_name(joint)
     return f"{CONTROLLER_NAMESPACE}/{joint}"
+
+
+@dataclass(frozen=True)
+class StackNode:
+    """One node that ``gpc_experiment`` starts: where it lives, how it runs, where its parameters are.
+
+    ``node_class`` and ``parameters`` are ``"module:attribute"`` references, resolved only by the
+    tools that need them (the composed layout, the configuration check), so the contract imports
+    nothing.
+    """
+
+    fqn: str
+    package: str
+    executable: str
+    node_class: str
+    parameters: str
+    respawn: bool = False
+
+
+STACK: Final[tuple[StackNode, ...]] = (
+    StackNode(SIM_NODE, "puma_sim", "puma_sim", "puma_sim.sim_node:PumaSimNode", "puma_sim.parameters:PARAMETERS"),
+    StackNode(TRAJECTORY_NODE, "trajectory_publisher", "trajectory_publisher",
+              "trajectory_publisher.publisher_node:TrajectoryPublisherNode", "trajectory_publisher.parameters:PARAMETERS",
+              respawn=True),
+    StackNode(RECORDER_NODE, "gpc_bringup", "mcap_recorder", "gpc_bringup.recorder_node:McapRecorderNode",
+              "gpc_bringup.recorder_parameters:PARAMETERS"),
+    StackNode(STATE_PUBLISHER_NODE, "puma_sim", "robot_state_publisher",
+              "puma_sim.state_publisher_node:StatePublisherNode", "puma_sim.state_publisher_parameters:PARAMETERS",
+              respawn=True),
+    *(StackNode(controller_node(j), "gpc_controller", "gpc_node", "gpc_controller.gpc_node:GPCNode",
+                "gpc_controller.parameters:PARAMETERS", respawn=True) for j in JOINT_NAMES),
+)
+"""The stack's topology: every node ``gpc_experiment`` starts, the simulator first."""
 
 
 # ----------------------------------------------------------------------------------------------
