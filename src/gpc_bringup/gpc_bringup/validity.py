@@ -80,7 +80,7 @@ def realtime_summary(run: RunData) -> dict[str, Any]:
 
 def judge_run(run: RunData, *, allow_short: bool = False) -> Verdict:
     """The :class:`Verdict` on ``run`` by the rules of this module."""
-    reasons: list[str] = [f"the launcher stopped it: {r}" for r in run.supervisor_reasons]
+    reasons: list[str] = []
     allowed: list[str] = []
     t_end = float(run.t_s[-1])
     if t_end < run.move_end_s - 0.5 * run.dt_s:
@@ -93,6 +93,9 @@ def judge_run(run: RunData, *, allow_short: bool = False) -> Verdict:
     sim_reasons = rt["sim_invalid_reasons"] or ""
     if rt["sim_valid"] is False:
         reasons.append(f"the simulator marked the run invalid: {sim_reasons or 'no reason given'}")
+    # The launcher stops a run on the simulator's verdict too: say only what the simulator did not.
+    reasons += [f"the launcher stopped it: {r}" for r in run.supervisor_reasons
+                if not (rt["sim_valid"] is False and sim_reasons and sim_reasons in r)]
     safety = rt["safety"]
     if safety["tripped"] and not (safety["reason"] and safety["reason"] in sim_reasons):
         at = f" at t = {safety['t_s']:.3f} s" if safety["t_s"] is not None else ""
