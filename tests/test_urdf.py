@@ -18,7 +18,9 @@ from puma_sim.urdf import (
     default_urdf_file,
     generate_urdf,
     main,
+    parse_serial_arm,
     read_urdf,
+    robot_from_urdf,
 )
 
 REPO_URDF = Path(__file__).resolve().parents[1] / "src" / "puma_sim" / "urdf" / "puma560.urdf"
@@ -116,13 +118,57 @@ def test_urdf_model_without_payload_or_armature_differs(urdf_text: str, robot: R
 
 
 @pytest.mark.parametrize("mutate, match", [
-    (lambda t: t.replace('type="revolute"', 'type="prismatic"', 1), "only revolute"),
-    (lambda t: t.replace("<robot", "<robt", 1), "not a loadable URDF"),
-    (lambda t: t.replace('link name="flange"', 'link name="tool0"').replace('link="flange"', 'link="tool0"'), "no link 'flange'"),
+    (lambda t: t.replace('type="revolute"', 'type="prismatic"', 1), "joint 'joint1' is prismatic; only revolute"),
+    (lambda t: t.replace('type="revolute"', 'type="continuous"', 1), "joint 'joint1' is continuous; only revolute"),
+    (lambda t: t.replace("<robot", "<robt", 1), "not XML: mismatched tag"),
+    (lambda t: t.replace('<robot name="puma560">', '<model name="puma560">').replace("</robot>", "</model>"), "expected <robot>"),
+    (lambda t: t.replace('<parent link="link2"/>', '<parent link="link1"/>', 1), r"joints 'joint[23]' and 'joint[23]' are on different branches: .* not a serial chain"),
+    (lambda t: t.replace('type="revolute"', 'type="fixed"'), "has no revolute joint"),
+    (lambda t: t.replace(' effort="89.4"', "", 1), r"joint 'joint3' has no <limit effort=\.\.\.>"),
+    (lambda t: t.replace('effort="89.4"', 'effort="0"', 1), "joint 'joint3' <limit effort=0> must be > 0"),
+    (lambda t: t.replace('velocity="2"', 'velocity="fast"', 1), "joint 'joint1' <limit velocity='fast'> is not a number"),
+    (lambda t: t.replace('upper="2.792526803190927"', 'upper="-3"', 1), "joint 'joint1' <limit lower=-2.79253> must be < upper=-3"),
+    (lambda t: t.replace('<mass value="17.4"/>', '<mass value="heavy"/>'), "link 'link2' inertial mass value='heavy' must be 1 finite number"),
+    (lambda t: t.replace('<mass value="17.4"/>', '<mass value="-1"/>'), "link 'link2' inertial mass value=-1 must be >= 0"),
+    (lambda t: t.replace('ixx="0.13"', 'ixx="nan"'), "link 'link2' inertial inertia ixx='nan' must be 1 finite number"),
 ])
 def test_bad_descriptions(urdf_text: str, mutate, match: str) -> None:
     with pytest.raises(UrdfError, match=match):
         build_model_from_urdf(mutate(urdf_text), gravity_m_s2=9.81)
+    with pytest.raises(UrdfError, match=match):
+        robot_from_urdf(mutate(urdf_text))
+
+
+def test_a_named_flange_must_exist(urdf_text: str) -> None:
+    renamed = urdf_text.replace('link name="flange"', 'link name="tool0"').replace('link="flange"', 'link="tool0"')
+    with pytest.raises(UrdfError, match="no link 'flange'"):
+        build_model_from_urdf(renamed, gravity_m_s2=9.81, flange_frame="flange")
+
+
+def test_without_a_flange_link_the_tip_is_the_flange(urdf_text: str, robot: RobotDescription) -> None:
+    """A URDF whose last link is not called ``flange`` (``tool0`` here): the tip, followed down fixed joints, is."""
+    renamed = urdf_text.replace('link name="flange"', 'link name="tool0"').replace('link="flange"', 'link="tool0"')
+    assert parse_serial_arm(renamed).tip == "tool0"
+    assert parse_serial_arm(urdf_text).tip == "flange"
+    dh = build_pinocchio_model(robot)
+    ur = build_model_for_robot(robot, renamed)
+    q = np.array([0.3, -0.5, 0.7, 0.1, -0.9, 1.3])
+    dd, ud = dh.createData(), ur.createData()
+    pin.framesForwardKinematics(dh, dd, q)
+    pin.framesForwardKinematics(ur, ud, q)
+    assert_allclose(ud.oMf[ur.getFrameId("flange")].homogeneous, dd.oMf[dh.getFrameId("flange")].homogeneous, rtol=0, atol=1e-12)
+    assert_allclose(pin.rnea(ur, ud, q, q, q), pin.rnea(dh, dd, q, q, q), rtol=0, atol=1e-11)  # payload at the tip
+
+
+def test_serial_arm_reads_the_urdf_joints_and_limits(urdf_text: str, robot: RobotDescription) -> None:
+    arm = parse_serial_arm(urdf_text)
+    assert (arm.name, arm.root, arm.joint_names) == ("puma560", BASE_LINK, robot.joint_names)
+    for got, want in ((arm.q_min_rad, robot.q_min_rad), (arm.q_max_rad, robot.q_max_rad),
+                      (arm.qd_max_rad_s, robot.qd_max_rad_s), (arm.tau_max_nm, robot.tau_max_nm)):
+        assert_allclose(got, want, rtol=0, atol=0)
+    # joints inside <transmission> are not joints of the chain
+    with_transmission = urdf_text.replace("</robot>", '<transmission name="t1"><joint name="joint1"/></transmission></robot>')
+    assert parse_serial_arm(with_transmission).joint_names == robot.joint_names
 
 
 def test_armature_length_checked(urdf_text: str) -> None:

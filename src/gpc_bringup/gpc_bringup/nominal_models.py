@@ -6,7 +6,10 @@ hand: for joint i,
 
 - the model is a zero-order-hold double integrator with inertia ``M_ii(q0)`` (the rigid-body mass
   matrix at the simulator's initial pose, with the 5 kg payload and the drive-train armature when
-  the simulator models it), from :func:`gpc_controller.nominal.nominal_joint_model`;
+  the simulator models it), from :func:`gpc_controller.nominal.nominal_joint_model`. The arm is the
+  one the simulator builds from the same ``puma_sim`` parameters
+  (:func:`puma_sim.setup_from_parameters.robot_from_parameters`: ``robot_description``, a URDF of any
+  serial arm of revolute joints, or ``model_file``'s DH table);
 - ``u_init`` is the gravity torque ``g_i(q0)``: the arm starts held still;
 - ``u_min``/``u_max`` are ``∓ robot.limits.effort_max_nm``.
 
@@ -38,18 +41,25 @@ def default_config() -> Path:
 
 
 def compute_nominal_models(config_path: Path) -> dict[str, dict[str, Any]]:
-    """Return ``{joint: {"model.a", "model.b", "u_init", "u_min", "u_max"}}`` from the physics."""
+    """Return ``{joint: {"model.a", "model.b", "u_init", "u_min", "u_max"}}`` from the physics.
+
+    Raises
+    ------
+    ValueError
+        A required ``puma_sim`` key is missing (:class:`ParamFileError`) or the simulator's
+        parameters describe no usable arm (:class:`puma_sim.setup_from_parameters.SimParameterError`).
+    """
     from gpc_controller.nominal import nominal_joint_model
     from puma_sim.dynamics import ArmDynamics
-    from puma_sim.robot import load_robot
+    from puma_sim.setup_from_parameters import MODEL_PARAMETER_DEFAULTS, robot_from_parameters
 
     doc = yaml.safe_load(Path(config_path).read_text())
     sim = node_parameters(doc, "puma_sim")
     for key in ("dt", "initial_positions", "payload_mass"):
         if key not in sim:
             raise ParamFileError(f"puma_sim.ros__parameters.{key} is missing from {config_path}")
-    robot = load_robot(sim.get("model_file") or None, payload_mass_kg=float(sim["payload_mass"]))
-    dyn = ArmDynamics(robot, armature=bool(sim.get("armature", True)), friction=False)
+    robot = robot_from_parameters(sim)
+    dyn = ArmDynamics(robot, armature=bool(sim.get("armature", MODEL_PARAMETER_DEFAULTS["armature"])), friction=False)
     q0 = np.asarray(sim["initial_positions"], dtype=float)
     inertia = np.diag(dyn.mass_matrix(q0))
     gravity = dyn.gravity_torque(q0)

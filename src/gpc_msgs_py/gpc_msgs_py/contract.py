@@ -17,6 +17,8 @@ topic                        type                               QoS             
 ``/flange_pose``             geometry_msgs/msg/PoseStamped      ``STATE_QOS``        puma_sim
 ``/sim/true_joint_states``   sensor_msgs/msg/JointState         ``STATE_QOS``        puma_sim
 ``/diagnostics``             diagnostic_msgs/msg/DiagnosticArray ``STATUS_QOS``      every node
+``/robot_description``       std_msgs/msg/String                ``LATCHED_QOS``      puma_sim (only)
+``/tf``                      tf2_msgs/msg/TFMessage             reliable, depth 100  robot_state_publisher
 ===========================  =================================  ===================  ==================
 """
 from __future__ import annotations
@@ -34,6 +36,10 @@ FLANGE_POSE_TOPIC: Final = "/flange_pose"
 TRUE_JOINT_STATES_TOPIC: Final = "/sim/true_joint_states"
 DIAGNOSTICS_TOPIC: Final = "/diagnostics"
 SIM_RESET_SERVICE: Final = "/puma_sim/reset"
+ROBOT_DESCRIPTION_TOPIC: Final = "/robot_description"
+"""The URDF the simulator runs (std_msgs/String, latched), published by the simulator alone."""
+TF_TOPIC: Final = "/tf"
+"""The arm's link transforms (tf2_msgs/TFMessage), published by robot_state_publisher."""
 
 BASE_FRAME: Final = "base_link"
 FLANGE_FRAME: Final = "flange"
@@ -58,6 +64,7 @@ def check_joint_name(joint: str) -> str:
 SIM_NODE: Final = "/puma_sim"
 TRAJECTORY_NODE: Final = "/trajectory_publisher"
 RECORDER_NODE: Final = "/mcap_recorder"
+STATE_PUBLISHER_NODE: Final = "/robot_state_publisher"
 CONTROLLER_NAMESPACE: Final = "/gpc"
 
 

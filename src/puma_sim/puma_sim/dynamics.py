@@ -29,7 +29,9 @@ class ArmDynamics:
     Parameters
     ----------
     robot : RobotDescription
-        The arm (see :func:`puma_sim.robot.load_robot`).
+        The arm (see :func:`puma_sim.robot.load_robot`): built from its DH table
+        (:func:`~puma_sim.robot.build_pinocchio_model`), or from its URDF when ``robot.urdf`` is set
+        (:func:`puma_sim.urdf.build_model_for_robot`).
     armature : bool
         Add the drive-train armature ``G^2 Jm`` to the mass-matrix diagonal.
     friction : bool
@@ -47,7 +49,12 @@ class ArmDynamics:
         self.armature = bool(armature)
         self.friction = bool(friction)
         self.coulomb_smoothing_rad_s = float(coulomb_smoothing_rad_s)
-        self.model = build_pinocchio_model(robot, armature=armature)
+        if robot.urdf:
+            from puma_sim.urdf import build_model_for_robot
+
+            self.model = build_model_for_robot(robot, robot.urdf, armature=armature)
+        else:
+            self.model = build_pinocchio_model(robot, armature=armature)
         self.data = self.model.createData()
         self.flange_frame_id = self.model.getFrameId(FLANGE_FRAME_NAME)
         self._viscous = np.asarray(robot.viscous_nm_s_rad, dtype=float)
@@ -97,7 +104,7 @@ class ArmDynamics:
         return tau
 
     def flange_pose(self, q_rad: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
-        """Rotation (3x3) and position (m) of the flange, frame 6, in the base frame."""
+        """Rotation (3x3) and position (m) of the flange (DH frame n, or the URDF's tip) in the base frame."""
         pin.forwardKinematics(self.model, self.data, np.asarray(q_rad, dtype=float))
         pose = pin.updateFramePlacement(self.model, self.data, self.flange_frame_id)
         return pose.rotation.copy(), pose.translation.copy()

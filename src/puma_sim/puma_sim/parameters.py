@@ -19,7 +19,7 @@ STEPPING_MODES = ("lockstep", "realtime")
 """Who paces the simulator: the controllers' answers, or the wall clock (:mod:`puma_sim.stepping`)."""
 
 MODEL_PARAMETERS = (
-    "dt", "initial_positions", "model_file", "payload_mass", "friction", "armature", "integrator",
+    "dt", "initial_positions", "robot_description", "model_file", "payload_mass", "friction", "armature", "integrator",
     "measurement.enabled", "measurement.counts_per_rev", "measurement.position_noise",
     "measurement.velocity_noise", "measurement.delay_steps", "measurement.seed",
 )
@@ -32,7 +32,16 @@ PARAMETERS = ParamTable("/puma_sim", [
     ParamSpec("initial_positions", list(Q_INITIAL_TABLE_II),
               "initial joint angles (rad), one per joint, within the joint limits; default seed Table II",
               read_only=True),
-    ParamSpec("model_file", "", "robot YAML ('' = share/puma_sim/config/puma560.yaml)", read_only=True),
+    ParamSpec("robot_description", "",
+              "the arm's URDF: its text, or the path of a .urdf file; '' = the arm of model_file. With a URDF, "
+              "the joints (names and order), position/velocity/effort limits, kinematics and inertials are the "
+              "URDF's. A URDF carries no gravity and no drive train: model_file, if also set, gives only its "
+              "gravity_m_s2, payload com_m and drive section (armature, friction; its joints must be the URDF's); "
+              "if model_file is '', g is puma560.yaml's 9.8062 m/s^2 and there is no armature or friction. "
+              "The simulator publishes the URDF it runs on /robot_description (latched)", read_only=True),
+    ParamSpec("model_file", "",
+              "robot YAML ('' = share/puma_sim/config/puma560.yaml); with robot_description set, only its "
+              "gravity, payload com_m and drive section are used ('' = none)", read_only=True),
     ParamSpec("payload_mass", 5.0, "point mass at the flange (kg)", read_only=True, float_range=(0.0, 50.0)),
     ParamSpec("friction", False, "viscous + smoothed Coulomb joint friction", read_only=True),
     ParamSpec("armature", True, "drive-train armature G^2 Jm on the mass-matrix diagonal", read_only=True),

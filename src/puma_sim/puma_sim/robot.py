@@ -66,6 +66,9 @@ class RobotDescription:
     viscous_nm_s_rad: np.ndarray
     coulomb_pos_nm: np.ndarray
     coulomb_neg_nm: np.ndarray
+    urdf: str = ""
+    """The URDF text the arm was read from (:func:`puma_sim.urdf.robot_from_urdf`); ``""`` for a DH-table
+    arm, whose ``dh`` and ``links`` then define it (they are empty for a URDF arm)."""
 
     @property
     def nq(self) -> int:
@@ -208,12 +211,14 @@ def parse_robot(data: Any, *, payload_mass_kg: float | None = None) -> RobotDesc
 
 
 def load_robot(path: str | Path | None = None, *, payload_mass_kg: float | None = None) -> RobotDescription:
-    """Load and validate a robot YAML file (default: :func:`default_robot_file`).
+    """Load and validate a robot YAML file (default: :func:`default_robot_file`), or a ``.urdf`` file.
 
     Parameters
     ----------
     path : str or Path, optional
-        The YAML file; ``None`` or ``''`` means the package default.
+        The YAML file; ``None`` or ``''`` means the package default. A path ending in ``.urdf`` is read
+        by :func:`puma_sim.urdf.robot_from_urdf`: joints and limits from the URDF, the default YAML's
+        gravity, no drive train, no payload unless ``payload_mass_kg`` is given.
     payload_mass_kg : float, optional
         Overrides ``robot.payload.mass_kg``.
 
@@ -223,6 +228,10 @@ def load_robot(path: str | Path | None = None, *, payload_mass_kg: float | None 
         Unreadable or invalid file; the message names the key and value.
     """
     p = default_robot_file() if path is None or str(path) == "" else Path(path)
+    if p.suffix.lower() == ".urdf":
+        from puma_sim.urdf import read_urdf, robot_from_urdf
+
+        return robot_from_urdf(read_urdf(p), payload_mass_kg=payload_mass_kg or 0.0)
     try:
         text = p.read_text()
     except OSError as exc:

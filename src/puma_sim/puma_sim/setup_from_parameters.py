@@ -6,13 +6,14 @@ so a lockstep run and an offline run of the same parameter file simulate the ver
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any, Mapping
 
 from gpc_msgs_py.contract import JOINT_NAMES
 from puma_sim.dynamics import ArmDynamics, ArmSimulator
 from puma_sim.measurement import MeasurementModel
 from puma_sim.parameters import INTEGRATORS, MODEL_PARAMETERS, PARAMETERS, Q_INITIAL_TABLE_II  # noqa: F401 (re-export)
-from puma_sim.robot import RobotModelError, check_positions, load_robot
+from puma_sim.robot import RobotDescription, RobotModelError, check_positions, load_robot
 
 MODEL_PARAMETER_DEFAULTS: dict[str, Any] = {name: PARAMETERS[name].default for name in MODEL_PARAMETERS}
 """The parameters that define the simulated arm, with the node's defaults."""
@@ -22,26 +23,75 @@ class SimParameterError(ValueError):
     """A simulator parameter is invalid; the message names the parameter and its value."""
 
 
+def _shown(source: str) -> str:
+    """``robot_description`` as an error message shows it: a path, or the start of URDF text."""
+    text = " ".join(source.split())
+    return repr(text if len(text) <= 60 else text[:57] + "...")
+
+
+def robot_from_parameters(values: Mapping[str, Any]) -> RobotDescription:
+    """The arm of the node parameters ``values``: ``robot_description`` (URDF) if set, else ``model_file``.
+
+    With a URDF, ``model_file`` (if set) gives only its gravity, payload centre of mass and drive train
+    (:func:`puma_sim.urdf.robot_from_urdf`); ``payload_mass`` applies to either.
+
+    Raises
+    ------
+    SimParameterError
+        Unreadable or invalid file or text, or joints other than :data:`JOINT_NAMES`; the message
+        names the parameter and its value.
+    """
+    from puma_sim.urdf import read_urdf, robot_from_urdf
+
+    def v(name: str) -> Any:
+        value = values.get(name)
+        return MODEL_PARAMETER_DEFAULTS[name] if value is None else value
+
+    source, model_file, payload = str(v("robot_description")), str(v("model_file")), float(v("payload_mass"))
+    companion = None
+    if not source.strip() or model_file:
+        try:
+            companion = load_robot(model_file or None, payload_mass_kg=payload)
+        except (RobotModelError, OSError) as exc:
+            raise SimParameterError(f"model_file={model_file!r}: {exc}") from None
+    if not source.strip():
+        robot, what = companion, f"model_file={model_file!r}"
+    else:
+        what = f"robot_description={_shown(source)}"
+        try:
+            robot = robot_from_urdf(
+                read_urdf(source), payload_mass_kg=payload,
+                gravity_m_s2=None if companion is None else companion.gravity_m_s2,
+                payload_com_m=(0.0, 0.0, 0.0) if companion is None else companion.payload_com_m)
+        except RobotModelError as exc:
+            raise SimParameterError(f"{what}: {exc}") from None
+        if companion is not None:
+            if companion.joint_names != robot.joint_names:
+                raise SimParameterError(f"model_file={model_file!r} has joints {list(companion.joint_names)}, "
+                                        f"not the {what}'s {list(robot.joint_names)}; its drive section cannot apply")
+            robot = replace(robot, armature_kgm2=companion.armature_kgm2, viscous_nm_s_rad=companion.viscous_nm_s_rad,
+                            coulomb_pos_nm=companion.coulomb_pos_nm, coulomb_neg_nm=companion.coulomb_neg_nm)
+    if robot.joint_names != JOINT_NAMES:
+        raise SimParameterError(
+            f"{what} has {robot.nq} revolute joints {list(robot.joint_names)}; this stack's controllers, "
+            f"controlled_joints and topics use the {len(JOINT_NAMES)} joints {list(JOINT_NAMES)}")
+    return robot
+
+
 def simulator_from_parameters(values: Mapping[str, Any]) -> ArmSimulator:
     """The :class:`ArmSimulator` for the node parameters ``values`` (missing keys take the defaults).
 
     Raises
     ------
     SimParameterError
-        Unreadable robot file, joints other than :data:`JOINT_NAMES`, initial positions outside the
-        joint limits, an unknown integrator or bad sensor-model settings.
+        Unreadable or invalid robot description or file (:func:`robot_from_parameters`), initial
+        positions outside the joint limits, an unknown integrator or bad sensor-model settings.
     """
     def v(name: str) -> Any:
         value = values.get(name)
         return MODEL_PARAMETER_DEFAULTS[name] if value is None else value
 
-    model_file = v("model_file")
-    try:
-        robot = load_robot(model_file or None, payload_mass_kg=float(v("payload_mass")))
-    except (RobotModelError, OSError) as exc:
-        raise SimParameterError(f"model_file={model_file!r}: {exc}") from None
-    if robot.joint_names != JOINT_NAMES:
-        raise SimParameterError(f"model_file joints {list(robot.joint_names)} must be {list(JOINT_NAMES)}")
+    robot = robot_from_parameters(values)
     q0 = [float(q) for q in v("initial_positions")]
     try:
         check_positions(robot, q0, "initial_positions")

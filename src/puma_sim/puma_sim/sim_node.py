@@ -3,7 +3,10 @@
 Publishes ``/joint_states`` (measured position and velocity; effort = torque applied in the step that
 led to this state; ``header.stamp`` = ``k * dt`` of state k), ``/clock`` (every state), ``/flange_pose``
 (every ``flange_pose_every`` states), ``/sim/true_joint_states`` (only with the measurement model on) and
-``/diagnostics`` (1 Hz, plus one message at each timeout start and end). Serves ``/puma_sim/reset``.
+``/diagnostics`` (1 Hz, plus one message at each timeout start and end), and once, latched, the URDF of
+the arm it runs on ``/robot_description`` (std_msgs/String; the ``robot_description`` parameter's text,
+or the URDF generated from ``model_file``'s DH table), so that every bag and viewer has the description.
+It is the only publisher of that topic: ``robot_state_publisher`` takes it from there. Serves ``/puma_sim/reset``.
 Takes ``/effort_commands`` by the contract (:func:`gpc_msgs_py.messages.make_effort_command`). A
 command beyond a joint's actuator limit is saturated at the limit (as a drive's current limit does),
 counted (``saturation.<joint>``) and warned about at most every ``SATURATION_WARN_PERIOD_S``; non-finite
@@ -41,20 +44,23 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from gpc_msgs_py.contract import (
     BASE_FRAME, CLOCK_TOPIC, DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, EXIT_OK, EXIT_RUN_INVALID, FLANGE_POSE_TOPIC,
-    JOINT_NAMES, JOINT_STATES_TOPIC, SIM_RESET_SERVICE, SIM_STATUS_NAME, TRUE_JOINT_STATES_TOPIC, SimDiag,
+    JOINT_NAMES, JOINT_STATES_TOPIC, ROBOT_DESCRIPTION_TOPIC, SIM_RESET_SERVICE, SIM_STATUS_NAME,
+    TRUE_JOINT_STATES_TOPIC, SimDiag,
 )
 from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.messages import parse_effort_command
 from gpc_msgs_py.node_runtime import ConfigError, Rejections, check_overrides, declare_parameters, run_node
-from gpc_msgs_py.qos import CLOCK_QOS, COMMAND_QOS, STATE_QOS, STATUS_QOS
+from gpc_msgs_py.qos import CLOCK_QOS, COMMAND_QOS, LATCHED_QOS, STATE_QOS, STATUS_QOS
 from puma_sim.parameters import MODEL_PARAMETERS, PARAMETERS
 from puma_sim.run_health import RunLimits
 from puma_sim.setup_from_parameters import SimParameterError, simulator_from_parameters
 from puma_sim.stepping import SimStepper, TimeoutEvent
+from puma_sim.urdf import description_urdf, parse_serial_arm
 
 WATCHDOG_PERIOD_S = 0.01
 FINISH_LINGER_S = 0.25
@@ -75,7 +81,7 @@ def classify_message_error(text: str) -> str:
 
 
 class PumaSimNode(Node):
-    """PUMA 560 simulator node (see the module docstring); ``kwargs`` go to :class:`rclpy.node.Node`."""
+    """Arm simulator node (see the module docstring); ``kwargs`` go to :class:`rclpy.node.Node`."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("puma_sim", **kwargs)
@@ -94,6 +100,8 @@ class PumaSimNode(Node):
         self._last_saturation_warn_s = -math.inf
         self._trip_reported = False
 
+        self._description_pub = self.create_publisher(String, ROBOT_DESCRIPTION_TOPIC, LATCHED_QOS)
+        self._description_pub.publish(String(data=self.robot_description))
         self._js_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, STATE_QOS)
         self._clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
         self._pose_pub = self.create_publisher(PoseStamped, FLANGE_POSE_TOPIC, STATE_QOS)
@@ -114,6 +122,7 @@ class PumaSimNode(Node):
         self._rt_timer = None
         self.get_logger().info(
             f"puma_sim ready: {self.stepping}, dt={self.sim.dt_s:g} s, {self.stepper.total_steps} steps, "
+            f"{self.robot.name} from {'robot_description' if self.robot.urdf else 'model_file'}, "
             f"payload {self.robot.payload_mass_kg:g} kg, controlled {list(self.stepper.controlled)}")
 
     # ---------------------------------------------------------------------------------------------- setup
@@ -132,6 +141,8 @@ class PumaSimNode(Node):
             raise ConfigError(str(exc)) from None
         self.dynamics = self.sim.dynamics
         self.robot = self.dynamics.robot
+        self.robot_description = description_urdf(self.robot)
+        self.base_frame = parse_serial_arm(self.robot.urdf).root if self.robot.urdf else BASE_FRAME
         self.measurement_on = self.sim.measurement is not None
         self.stepping = self._p("stepping")
         controlled = list(self._p("controlled_joints"))
@@ -216,7 +227,7 @@ class PumaSimNode(Node):
         quat = pin.Quaternion(rot)
         msg = PoseStamped()
         msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
-        msg.header.frame_id = BASE_FRAME
+        msg.header.frame_id = self.base_frame
         msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in pos)
         msg.pose.orientation.x, msg.pose.orientation.y = float(quat.x), float(quat.y)
         msg.pose.orientation.z, msg.pose.orientation.w = float(quat.z), float(quat.w)

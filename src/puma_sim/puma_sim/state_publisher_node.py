@@ -1,10 +1,16 @@
-"""``robot_state_publisher``: /tf from /joint_states and the URDF, and the latched /robot_description.
+"""``robot_state_publisher``: /tf from /joint_states and the URDF of the simulated arm.
 
 Thin node over :class:`puma_sim.kinematic_tree.KinematicTree`, doing what ROS 2's
-robot_state_publisher does for this stack:
+robot_state_publisher does for this stack, with one difference: it does not publish
+``/robot_description``. The simulator publishes the URDF it runs there (latched), and one topic has one
+publisher, so a late subscriber (Foxglove, the recorder) never sees two descriptions that disagree:
 
-- publishes the URDF text once on ``/robot_description`` (std_msgs/String, reliable, transient local,
-  depth 1), so a late subscriber (Foxglove, the recorder) still receives it;
+- with ``robot_description`` empty (the default) it subscribes to ``/robot_description`` (reliable,
+  transient local, depth 1) and computes /tf from the description received; until one arrives, states
+  are counted and dropped. A later, different description (a restarted simulator) replaces it; an
+  unusable one is logged and counted, and the previous one kept;
+- with ``robot_description`` set (URDF text or a path; for joint states that come from elsewhere, e.g.
+  a replayed bag that holds its own ``/robot_description``) it uses that URDF and does not subscribe;
 - subscribes ``/joint_states`` in raw mode and reads only the header stamp from the CDR bytes; a state
   whose stamp enters a new ``1/publish_frequency`` interval is deserialised and its transforms are sent on
   ``/tf`` (tf2_msgs/TFMessage, one message holding every joint's parent-to-child transform, stamped with
@@ -28,11 +34,11 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC
+from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC, ROBOT_DESCRIPTION_TOPIC, TF_TOPIC
 from gpc_msgs_py.node_runtime import ConfigError, Rejections, check_overrides, declare_parameters, run_node
 from gpc_msgs_py.qos import LATCHED_QOS, STATE_QOS, STATUS_QOS
 from puma_sim.kinematic_tree import KinematicTree, KinematicTreeError
-from puma_sim.state_publisher_parameters import PARAMETERS, ROBOT_DESCRIPTION_TOPIC, TF_TOPIC
+from puma_sim.state_publisher_parameters import PARAMETERS
 from puma_sim.urdf import UrdfError, read_urdf
 
 try:
@@ -59,7 +65,7 @@ def header_stamp_ns(cdr: bytes) -> int:
 
 
 class StatePublisherNode(Node):
-    """Publish the arm's /tf from /joint_states and its URDF on /robot_description."""
+    """Publish the arm's /tf from /joint_states and the URDF (the simulator's /robot_description, or a parameter)."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(PARAMETERS.label.lstrip("/"), **kwargs)
@@ -68,32 +74,61 @@ class StatePublisherNode(Node):
         if TFMessage is None:
             raise ConfigError("tf2_msgs is not importable: run scripts/setup (it builds tf2_msgs) or source a ROS install")
         source = str(self.get_parameter("robot_description").value)
-        try:
-            self.urdf = read_urdf(source)
-            self.tree = KinematicTree.from_urdf(self.urdf)
-        except (UrdfError, KinematicTreeError) as exc:
-            raise ConfigError(f"parameter robot_description: {exc}") from None
+        self.urdf: str | None = None
+        self.tree: KinematicTree | None = None
+        self.from_topic = source.strip() == ""
+        if not self.from_topic:
+            try:
+                self._use(read_urdf(source))
+            except (UrdfError, KinematicTreeError) as exc:
+                raise ConfigError(f"parameter robot_description: {exc}") from None
         self.period_ns = max(1, round(1e9 / float(self.get_parameter("publish_frequency").value)))
         self._last_bucket: int | None = None
         self.received = 0
         self.sent = 0
+        self.descriptions = 0
         self.rejections = Rejections(self)
-        self._msg = TFMessage(transforms=[TransformStamped() for _ in self.tree.joints])
-        for ts, joint in zip(self._msg.transforms, self.tree.joints):
-            ts.header.frame_id, ts.child_frame_id = joint.parent, joint.child
 
-        self.description_pub = self.create_publisher(String, ROBOT_DESCRIPTION_TOPIC, LATCHED_QOS)
-        self.description_pub.publish(String(data=self.urdf))
         self.tf_pub = self.create_publisher(TFMessage, TF_TOPIC, TF_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS)
+        if self.from_topic:
+            self.create_subscription(String, ROBOT_DESCRIPTION_TOPIC, self._on_description, LATCHED_QOS)
+            self.get_logger().info(f"waiting for the URDF on {ROBOT_DESCRIPTION_TOPIC}")
         self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_state, JOINT_STATES_QOS, raw=True)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        if self.tree is not None:
+            self._log_tree("robot_description parameter")
+
+    def _use(self, urdf: str) -> None:
+        """Compute /tf from ``urdf`` from now on (raises :class:`KinematicTreeError` if it is unusable)."""
+        tree = KinematicTree.from_urdf(urdf)
+        msg = TFMessage(transforms=[TransformStamped() for _ in tree.joints])
+        for ts, joint in zip(msg.transforms, tree.joints):
+            ts.header.frame_id, ts.child_frame_id = joint.parent, joint.child
+        self.urdf, self.tree, self._msg = urdf, tree, msg
+        self._last_bucket = None
+
+    def _log_tree(self, origin: str) -> None:
+        tree = self.tree
         self.get_logger().info(
-            f"publishing /tf of {len(self.tree.joints)} joints ({self.tree.root} -> {self.tree.joints[-1].child}) "
+            f"publishing /tf of {len(tree.joints)} joints ({tree.root} -> {tree.joints[-1].child}) from the {origin}, "
             f"at {1e9 / self.period_ns:g} Hz of state time")
+
+    def _on_description(self, msg: String) -> None:
+        if msg.data == self.urdf:
+            return
+        try:
+            self._use(msg.data)
+        except KinematicTreeError as exc:
+            self.rejections.reject("description", f"{ROBOT_DESCRIPTION_TOPIC} is unusable, keeping the previous one: {exc}")
+            return
+        self.descriptions += 1
+        self._log_tree(f"URDF on {ROBOT_DESCRIPTION_TOPIC}")
 
     def _on_state(self, cdr: bytes) -> None:
         self.received += 1
+        if self.tree is None:
+            return
         try:
             stamp_ns = header_stamp_ns(cdr)
         except ValueError as exc:
@@ -117,9 +152,12 @@ class StatePublisherNode(Node):
         self.sent += 1
 
     def _publish_diagnostics(self) -> None:
-        values = {"states_received": self.received, "tf_published": self.sent, "rejected": self.rejections.total}
-        status = DiagnosticStatus(level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(),
-                                  message=f"{self.sent} /tf messages",
+        values = {"states_received": self.received, "tf_published": self.sent, "rejected": self.rejections.total,
+                  "descriptions_received": self.descriptions}
+        waiting = self.tree is None
+        status = DiagnosticStatus(level=DiagnosticStatus.WARN if waiting else DiagnosticStatus.OK,
+                                  name=self.get_fully_qualified_name(),
+                                  message=f"waiting for {ROBOT_DESCRIPTION_TOPIC}" if waiting else f"{self.sent} /tf messages",
                                   values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()

@@ -5,15 +5,13 @@ Names follow ROS 2 robot_state_publisher's where they mean the same: ``robot_des
 """
 from __future__ import annotations
 
+from gpc_msgs_py.contract import ROBOT_DESCRIPTION_TOPIC, STATE_PUBLISHER_NODE, TF_TOPIC  # noqa: F401 (re-export)
 from gpc_msgs_py.params import ParamSpec, ParamTable
-
-STATE_PUBLISHER_NODE = "/robot_state_publisher"
-TF_TOPIC = "/tf"
-ROBOT_DESCRIPTION_TOPIC = "/robot_description"
 
 PARAMETERS = ParamTable(STATE_PUBLISHER_NODE, [
     ParamSpec("robot_description", "",
-              "URDF text, or the path of a URDF file; empty: the installed share/puma_sim/urdf/puma560.urdf",
+              "URDF text, or the path of a URDF file; empty: the URDF the simulator publishes on "
+              "/robot_description (latched). This node never publishes /robot_description: the simulator does",
               read_only=True),
     ParamSpec("publish_frequency", 100.0,
               "/tf rate in Hz of the joint states' stamps (simulated time): a state is sent when its stamp "
