@@ -107,31 +107,76 @@ def test_yaml_and_urdf_are_the_published_model(ur5_file: Path) -> None:
         assert_allclose(flange_in_mr.homogeneous, datas[2].oMf[tool].homogeneous, rtol=0, atol=1e-12)
 
 
-# Measured: N-R final 5.0e-12, RMS 1.2e-6, max 3.0e-6 rad; RLS 3.2e-11, 3.0e-7, 1.6e-6 (issue 6's targets:
-# 1e-6, 2e-4, 2e-3). Bounds are about 10x the measured values.
-BOUNDS = {"nr": (5e-11, 1.2e-5, 3e-5), "rls": (3e-10, 3e-6, 1.6e-5)}
+# Issue 6's targets: final error 1e-6 rad, RMS 2e-4 rad, max 2e-3 rad. The bounds below are about 10x the
+# worst measured over both descriptions (N-R final 6.4e-12 YAML / 8.9e-12 URDF, RMS 1.2e-6, max 3.0e-6 rad;
+# RLS final 3.4e-12 / 4.2e-11, RMS 3.0e-7, max 1.6e-6 rad), so a 10x regression fails. The final errors
+# are round-off: 1e-15 differences between the two dynamics builds move them by 10x.
+BOUNDS = {"nr": (9e-11, 1.2e-5, 3e-5), "rls": (4e-10, 3e-6, 1.6e-5)}
+# Largest joint-angle difference between the URDF-built and the YAML-built closed loops (measured
+# N-R 6.4e-12 rad, RLS 1.3e-8 rad: RLS's estimator amplifies the builds' 1e-15 differences).
+SAME_RUN_RAD = {"nr": 6e-11, "rls": 1.3e-7}
 
 
-@pytest.mark.parametrize("mode", ["nr", "rls"])
-def test_gpc_tracks_the_ur5_offline(ur5_file: Path, tmp_path: Path, mode: str) -> None:
+def _scenario(tmp_path: Path, sim: dict, robot_file: str) -> Path:
+    scenario = tmp_path / "ur5.yaml"
+    scenario.write_text(yaml.safe_dump({
+        "puma_sim": {"ros__parameters": {"dt": 0.001, "initial_positions": Q_START, "payload_mass": 5.0, **sim}},
+        "trajectory_publisher": {"ros__parameters": {"robot_file": robot_file, "start_positions": Q_START,
+                                                     "goal_positions": Q_GOAL}},
+    }))
+    return scenario
+
+
+def _run(scenario: Path, mode: str):
     from gpc_bringup.nominal_models import compute_nominal_models
     from gpc_bringup.offline import run_offline
 
-    scenario = tmp_path / "ur5.yaml"
-    scenario.write_text(yaml.safe_dump({
-        "puma_sim": {"ros__parameters": {"dt": 0.001, "model_file": str(ur5_file), "initial_positions": Q_START,
-                                         "payload_mass": 5.0, "armature": False}},
-        "trajectory_publisher": {"ros__parameters": {"robot_file": str(ur5_file), "start_positions": Q_START,
-                                                     "goal_positions": Q_GOAL}},
-    }))
     models = compute_nominal_models(scenario)
-    run = run_offline([share_file("gpc_bringup", "config/paper.yaml"), scenario], mode,
-                      overrides={f"/gpc/{j}": m for j, m in models.items()})
+    return run_offline([share_file("gpc_bringup", "config/paper.yaml"), scenario], mode,
+                       overrides={f"/gpc/{j}": m for j, m in models.items()})
+
+
+def _check_tracking(run, mode: str, label: str, tau_max: np.ndarray) -> None:
     err = run.q_ref_rad - run.q_rad
     final, rms, worst = np.max(np.abs(err[-1])), np.max(np.sqrt(np.mean(err**2, axis=0))), np.max(np.abs(err))
-    print(f"UR5 {mode}: final {final:.2e}, RMS {rms:.2e}, max {worst:.2e} rad")
+    print(f"UR5 {label} {mode}: final {final:.2e}, RMS {rms:.2e}, max {worst:.2e} rad")
     assert_allclose(run.q_rad[0], Q_START, rtol=0, atol=0)
     assert_allclose(run.q_ref_rad[-1], Q_GOAL, rtol=0, atol=1e-12)
     max_final, max_rms, max_err = BOUNDS[mode]
     assert final <= max_final and rms <= max_rms and worst <= max_err
-    assert np.all(np.abs(run.tau_nm) <= load_robot(ur5_file).tau_max_nm)
+    assert np.all(np.abs(run.tau_nm) <= tau_max)
+
+
+@pytest.mark.parametrize("mode", ["nr", "rls"])
+def test_gpc_tracks_the_ur5_offline(ur5_file: Path, tmp_path: Path, mode: str) -> None:
+    scenario = _scenario(tmp_path, {"model_file": str(ur5_file), "armature": False}, str(ur5_file))
+    _check_tracking(_run(scenario, mode), mode, "YAML", load_robot(ur5_file).tau_max_nm)
+
+
+@pytest.mark.parametrize("mode", ["nr", "rls"])
+def test_gpc_tracks_the_ur5_from_its_urdf_alone(tmp_path: Path, mode: str) -> None:
+    """The URDF is the only description: the simulator (robot_description), the nominal models and the
+    trajectory's limits (robot_file) all read ur5.urdf; gravity is the default 9.8062 m/s^2, no drive train."""
+    from puma_sim.setup_from_parameters import robot_from_parameters
+
+    urdf = str(share_file("puma_sim", "urdf/ur5.urdf"))
+    scenario = _scenario(tmp_path, {"robot_description": urdf}, urdf)
+    robot = robot_from_parameters({"robot_description": urdf})
+    assert (robot.name, robot.gravity_m_s2, robot.urdf) == ("ur5", load_robot().gravity_m_s2, read_urdf(urdf))
+    assert not np.any(robot.armature_kgm2)
+    run = _run(scenario, mode)
+    _check_tracking(run, mode, "URDF", robot.tau_max_nm)
+
+
+@pytest.mark.parametrize("mode", ["nr", "rls"])
+def test_ur5_urdf_run_equals_the_yaml_run(ur5_file: Path, tmp_path: Path, mode: str) -> None:
+    """robot_description=ur5.urdf with model_file=ur5.yaml (its g = 9.81) is the YAML's arm: the closed loop is the same run."""
+    urdf = str(share_file("puma_sim", "urdf/ur5.urdf"))
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    by_yaml = _run(_scenario(tmp_path / "a", {"model_file": str(ur5_file)}, str(ur5_file)), mode)
+    by_urdf = _run(_scenario(tmp_path / "b", {"robot_description": urdf, "model_file": str(ur5_file)}, urdf), mode)
+    diff = float(np.max(np.abs(by_urdf.q_rad - by_yaml.q_rad)))
+    print(f"UR5 {mode}: URDF and YAML runs differ by {diff:.2e} rad at most")
+    assert diff <= SAME_RUN_RAD[mode]
+    assert_allclose(by_urdf.q_ref_rad, by_yaml.q_ref_rad, rtol=0, atol=0)
