@@ -105,8 +105,15 @@ def test_client_sees_the_graph_and_decodes_joint_states(rclpy_context: Any, star
     from websockets.sync.client import connect
 
     port = _free_port()
+    from std_msgs.msg import String
+
+    from gpc_msgs_py.qos import LATCHED_QOS
+
     node = Node("foxglove_test", context=rclpy_context)
     pub = node.create_publisher(JointState, JOINT_STATES_TOPIC, STATE_QOS)
+    # standing in for the simulator, the one publisher of the latched description (robot_state_publisher takes it)
+    description = node.create_publisher(String, ROBOT_DESCRIPTION_TOPIC, LATCHED_QOS)
+    description.publish(String(data=read_urdf(None)))
     rsp = start_node([str(resolve_executable("puma_sim", "robot_state_publisher"))], name="rsp")
     bridge = start_node([str(resolve_executable("gpc_bringup", "foxglove_bridge")), "--port", str(port),
                          "--discovery-period", "0.2"], name="bridge")

@@ -10,14 +10,13 @@ import pinocchio as pin
 import pytest
 from numpy.testing import assert_allclose
 
-from gpc_msgs_py.contract import JOINT_NAMES, JOINT_STATES_TOPIC
+from gpc_msgs_py.contract import JOINT_NAMES, JOINT_STATES_TOPIC, ROBOT_DESCRIPTION_TOPIC, TF_TOPIC
 from gpc_msgs_py.executables import resolve_executable
 from gpc_msgs_py.messages import make_joint_state
-from gpc_msgs_py.qos import STATE_QOS
+from gpc_msgs_py.qos import LATCHED_QOS, STATE_QOS
 from puma_sim.kinematic_tree import KinematicTree, KinematicTreeError
 from puma_sim.robot import build_pinocchio_model, load_robot
 from puma_sim.state_publisher_node import header_stamp_ns
-from puma_sim.state_publisher_parameters import ROBOT_DESCRIPTION_TOPIC, TF_TOPIC
 from puma_sim.urdf import build_model_from_urdf, read_urdf
 from rostest_utils import wait_until
 
@@ -131,6 +130,8 @@ def test_tf_in_a_bag_equals_forward_kinematics(rclpy_context: Any, start_node: C
     from rosbags.typesys import Stores, get_typestore
     from sensor_msgs.msg import JointState
 
+    from std_msgs.msg import String
+
     topics = [JOINT_STATES_TOPIC, TF_TOPIC, ROBOT_DESCRIPTION_TOPIC]
     rsp = start_node([str(resolve_executable("puma_sim", "robot_state_publisher"))], name="rsp")
     out = tmp_path / "bag"
@@ -141,9 +142,14 @@ def test_tf_in_a_bag_equals_forward_kinematics(rclpy_context: Any, start_node: C
     ex.add_node(node)
     try:
         pub = node.create_publisher(JointState, JOINT_STATES_TOPIC, STATE_QOS)
+        # standing in for the simulator, the one publisher of the latched description
+        description = node.create_publisher(String, ROBOT_DESCRIPTION_TOPIC, LATCHED_QOS)
+        description.publish(String(data=urdf_text))
         spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
         wait_until(lambda: pub.get_subscription_count() >= 2 or not (rsp.alive() and rec.alive()), 30.0,
                    "robot_state_publisher and the recorder to subscribe /joint_states", poll=spin)
+        wait_until(lambda: "from the URDF on /robot_description" in rsp.output or not rsp.alive(), 30.0,
+                   "robot_state_publisher to take the description", poll=spin)
         assert rsp.alive(), rsp.output
         wait_until(lambda: "recording 3 topics" in rec.output or not rec.alive(), 30.0, "the recorder to see /tf and /robot_description", poll=spin)
         assert rec.alive(), rec.output
@@ -203,6 +209,49 @@ def test_tf_in_a_bag_equals_forward_kinematics(rclpy_context: Any, start_node: C
         assert_allclose(composed["flange"][:3, 3], want["flange(DH)"][:3, 3], rtol=0, atol=1e-9)
         worst = max(worst, float(np.max(np.abs(composed["flange"] - want["flange(DH)"]))))
     print(f"{len(tf_msgs)} /tf messages; worst flange pose difference from the DH forward kinematics {worst:.2e}")
+
+
+@pytest.mark.ros
+def test_with_a_description_parameter_it_neither_publishes_nor_takes_the_topic(rclpy_context: Any, start_node: Callable,
+                                                                                urdf_text: str) -> None:
+    """``-p robot_description:=<path>`` (joint states from elsewhere, e.g. a replayed bag): /tf from that URDF,
+    no publisher and no subscription of /robot_description."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from tf2_msgs.msg import TFMessage
+
+    path = Path(__file__).resolve().parents[1] / "src" / "puma_sim" / "urdf" / "puma560.urdf"
+    rsp = start_node([str(resolve_executable("puma_sim", "robot_state_publisher")), "--ros-args", "-p",
+                      f"robot_description:={path}"], name="rsp")
+    node = Node("tf_param_test", context=rclpy_context)
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(node)
+    tf: list[Any] = []
+    try:
+        pub = node.create_publisher(JointState, JOINT_STATES_TOPIC, STATE_QOS)
+        node.create_subscription(TFMessage, TF_TOPIC, tf.append, 10)
+        spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
+        wait_until(lambda: (pub.get_subscription_count() >= 1 and node.count_publishers(TF_TOPIC) == 1) or not rsp.alive(),
+                   30.0, "robot_state_publisher on /joint_states and /tf", poll=spin)
+        assert rsp.alive(), rsp.output
+        assert (node.count_publishers(ROBOT_DESCRIPTION_TOPIC), node.count_subscribers(ROBOT_DESCRIPTION_TOPIC)) == (0, 0)
+        q = _state_q(7)
+        pub.publish(make_joint_state(list(JOINT_NAMES), 7_000_000, q, [0.0] * 6, [0.0] * 6))
+        wait_until(lambda: bool(tf), 20.0, "a /tf message", poll=spin)
+        assert "from the robot_description parameter" in rsp.output
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+    assert rsp.stop() == 0, rsp.output
+    flange = np.eye(4)
+    for t in tf[0].transforms:
+        tr, r = t.transform.translation, t.transform.rotation
+        m = np.eye(4)
+        m[:3, :3] = pin.Quaternion(r.w, r.x, r.y, r.z).toRotationMatrix()
+        m[:3, 3] = [tr.x, tr.y, tr.z]
+        flange = flange @ m
+    assert_allclose(flange, fk_reference(urdf_text)(q)["flange(DH)"], rtol=0, atol=1e-9)
 
 
 @pytest.mark.ros

@@ -25,6 +25,8 @@ class SimParameterError(ValueError):
 
 def _shown(source: str) -> str:
     """``robot_description`` as an error message shows it: a path, or the start of URDF text."""
+    if not source.lstrip().startswith("<"):
+        return repr(source)
     text = " ".join(source.split())
     return repr(text if len(text) <= 60 else text[:57] + "...")
 
