@@ -12,11 +12,10 @@ from numpy.testing import assert_allclose
 
 from gpc_bringup.foxglove_bridge import parse_args
 from gpc_msgs_py.bag.schema import message_definition
-from gpc_msgs_py.contract import JOINT_NAMES, JOINT_STATES_TOPIC
+from gpc_msgs_py.contract import JOINT_NAMES, JOINT_STATES_TOPIC, ROBOT_DESCRIPTION_TOPIC, TF_TOPIC
 from gpc_msgs_py.executables import resolve_executable
 from gpc_msgs_py.messages import make_joint_state
 from gpc_msgs_py.qos import STATE_QOS
-from puma_sim.state_publisher_parameters import ROBOT_DESCRIPTION_TOPIC, TF_TOPIC
 from puma_sim.urdf import read_urdf
 from rostest_utils import wait_until
 

@@ -7,9 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from gpc_msgs_py.contract import BASE_FRAME, JOINT_NAMES, JOINT_STATES_TOPIC, REFERENCE_STATES_TOPIC, status_topic
+from gpc_msgs_py.contract import (
+    BASE_FRAME, JOINT_NAMES, JOINT_STATES_TOPIC, REFERENCE_STATES_TOPIC, ROBOT_DESCRIPTION_TOPIC, status_topic,
+)
 from gpc_msgs_py.status import STATUS_FIELDS
-from puma_sim.state_publisher_parameters import ROBOT_DESCRIPTION_TOPIC
 
 LAYOUT = Path(__file__).resolve().parents[1] / "docs" / "foxglove_layout.json"
 PATH_RE = re.compile(r"^(/[\w/]+)\.(position|velocity|effort)\[(\d+)\]$")

@@ -212,6 +212,47 @@ def test_tf_in_a_bag_equals_forward_kinematics(rclpy_context: Any, start_node: C
 
 
 @pytest.mark.ros
+def test_an_unusable_description_on_the_topic_is_refused_and_a_good_one_taken(rclpy_context: Any, start_node: Callable,
+                                                                               urdf_text: str) -> None:
+    """States before a usable description give no /tf; a bad description is logged and counted, not used."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    from tf2_msgs.msg import TFMessage
+
+    rsp = start_node([str(resolve_executable("puma_sim", "robot_state_publisher"))], name="rsp")
+    node = Node("tf_description_test", context=rclpy_context)
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(node)
+    tf: list[Any] = []
+    try:
+        pub = node.create_publisher(JointState, JOINT_STATES_TOPIC, STATE_QOS)
+        description = node.create_publisher(String, ROBOT_DESCRIPTION_TOPIC, LATCHED_QOS)
+        node.create_subscription(TFMessage, TF_TOPIC, tf.append, 10)
+        spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
+        wait_until(lambda: (pub.get_subscription_count() >= 1 and description.get_subscription_count() >= 1
+                            and node.count_publishers(TF_TOPIC) == 1) or not rsp.alive(),
+                   30.0, "robot_state_publisher on /joint_states, /robot_description and /tf", poll=spin)
+        description.publish(String(data="<robot name='x'><joint name='j' type='floating'/></robot>"))
+        wait_until(lambda: "rejected description" in rsp.output or not rsp.alive(), 20.0, "the bad description refused", poll=spin)
+        assert "joint 'j' is of type 'floating'" in rsp.output and rsp.alive(), rsp.output
+        pub.publish(make_joint_state(list(JOINT_NAMES), 0, _state_q(0), [0.0] * 6, [0.0] * 6))
+        assert pub.wait_for_all_acked(), "robot_state_publisher did not acknowledge /joint_states"
+        description.publish(String(data=urdf_text))
+        wait_until(lambda: "from the URDF on /robot_description" in rsp.output, 20.0, "the good description taken", poll=spin)
+        pub.publish(make_joint_state(list(JOINT_NAMES), 10_000_000, _state_q(10), [0.0] * 6, [0.0] * 6))
+        wait_until(lambda: bool(tf), 20.0, "a /tf message", poll=spin)
+        # one reliable writer delivers in order: a /tf of the state before the description would have come first
+        stamps = [m.transforms[0].header.stamp.nanosec for m in tf]
+        assert stamps == [10_000_000], stamps
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+    assert rsp.stop() == 0, rsp.output
+
+
+@pytest.mark.ros
 def test_with_a_description_parameter_it_neither_publishes_nor_takes_the_topic(rclpy_context: Any, start_node: Callable,
                                                                                 urdf_text: str) -> None:
     """``-p robot_description:=<path>`` (joint states from elsewhere, e.g. a replayed bag): /tf from that URDF,
