@@ -80,8 +80,8 @@ def test_rogue_messages_are_rejected_and_leave_no_trace(tmp_path: Path, monkeypa
     out = tmp_path / "exp"
     with reserve_domain() as domain:
         launcher = subprocess.Popen(
-            [str(resolve_executable("gpc_bringup", "gpc_experiment")), "--mode", "nr", "--duration", str(DURATION_S),
-             "--domain-id", str(domain), "--out", str(out)],
+            [str(resolve_executable("gpc_bringup", "gpc_experiment")), "--mode", "nr", "--duration", str(DURATION_S), "--allow-short",
+             "--domain-id", str(domain), "--out", str(out), "--allow-node", "/rogue"],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         ctx = Context()
         rclpy.init(context=ctx, domain_id=domain)
@@ -127,4 +127,4 @@ def test_rogue_messages_are_rejected_and_leave_no_trace(tmp_path: Path, monkeypa
     live = run_data_from_bag(bag)
     offline = run_offline(out / "nr" / "params.yaml", "nr", duration_s=DURATION_S)
     np.testing.assert_array_equal(live.t_s, offline.t_s)
-    np.testing.assert_allclose(live.q_rad, offline.q_rad, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(live.q_rad, offline.q_rad)  # rejected input changes nothing: bitwise

@@ -22,11 +22,14 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Collection, Sequence
 
 from gpc_bringup.params_file import load_param_file
 from gpc_msgs_py.contract import (
     CLOCK_TOPIC,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_RUN_FAILED,
     DIAGNOSTICS_TOPIC,
     EFFORT_COMMANDS_TOPIC,
     FLANGE_POSE_TOPIC,
@@ -130,17 +133,21 @@ def sim_topics(doc: dict[str, Any]) -> tuple[str, ...]:
 
 
 def compute_gate(node: Any, recorder: str | None, recorded_topics: Sequence[str] | None,
-                 sim_topics: Sequence[str] = SIM_TOPICS) -> list[str]:
+                 sim_topics: Sequence[str] = SIM_TOPICS, counted: Collection[str] | None = None) -> list[str]:
     """The simulator's ``wait_for_subscribers`` list, from the subscriptions the graph shows now.
 
     Each simulator topic that has subscribers gets "topic:<count now>". Topics nobody subscribes to
     yet, but that the recorder must record, need the recorder's one subscription ("topic:1"); it
-    can only subscribe once the simulator has created the publisher.
+    can only subscribe once the simulator has created the publisher. With ``counted``, only those
+    nodes' subscriptions count: a node outside the run that leaves before the start must not hold
+    the gate shut.
     """
     recorded_all = not recorded_topics
     gate: list[str] = []
     for topic in sim_topics:
         subs = _subscriber_nodes(node, topic)
+        if counted is not None:
+            subs = [s for s in subs if s in counted]
         need = len(subs)
         if recorder is not None and recorder not in subs and (recorded_all or topic in (recorded_topics or ())):
             need += 1
@@ -180,7 +187,9 @@ def run_composed(params_file: Path, *, gate_from_graph: bool = True, start_timeo
                  recorded_topics: Sequence[str] | None = None) -> int:
     """Build every node of the stack in this process, spin them on one EventsExecutor, close them.
 
-    Returns 0 when the simulator finished, 1 on a start failure, 130 on SIGINT/SIGTERM.
+    Returns the simulator node's ``exit_code`` when it finished (0, or
+    :data:`~gpc_msgs_py.contract.EXIT_RUN_INVALID` for a run it marked invalid), 1 on a start
+    failure, 130 on SIGINT/SIGTERM.
     """
     import rclpy
     from rclpy.experimental import EventsExecutor
@@ -228,11 +237,14 @@ def run_composed(params_file: Path, *, gate_from_graph: bool = True, start_timeo
         while not stop["flag"] and rclpy.ok() and not getattr(sim, "done", False):
             executor.spin_once(timeout_sec=0.05)
         if stop["flag"]:
-            code = 130
+            code = EXIT_INTERRUPTED
+        else:
+            # The simulator's own verdict (EXIT_RUN_INVALID for a run it marked invalid) is the process's.
+            code = int(getattr(sim, "exit_code", EXIT_OK) or EXIT_OK)
         print(f"[composed] spun {time.monotonic() - t0:.2f} s wall, sim done={getattr(sim, 'done', False)}", flush=True)
     except StackStartError as exc:
         print(f"[composed] {exc}", file=sys.stderr, flush=True)
-        code = 1
+        code = EXIT_RUN_FAILED
     finally:
         for n in reversed(nodes):
             close = getattr(n, "close", None)

@@ -48,7 +48,6 @@ import json
 import math
 import multiprocessing
 import os
-import shutil
 import signal
 import socket
 import sys
@@ -709,18 +708,9 @@ OUTPUT_NAMES: tuple[str, ...] = ("sweep.csv", "sweep.json", "sweep.md", "figures
 
 def move_aside(out: Path) -> Path | None:
     """Move an earlier sweep's outputs in ``out`` to ``out/previous-<time>/``; return where (``None``: none)."""
-    stale = [out / n for n in OUTPUT_NAMES if (out / n).exists()]
-    if not stale:
-        return None
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    dest, k = out / f"previous-{stamp}", 1
-    while dest.exists():
-        k += 1
-        dest = out / f"previous-{stamp}-{k}"
-    dest.mkdir(parents=True)
-    for p in stale:
-        shutil.move(str(p), str(dest / p.name))
-    return dest
+    from gpc_bringup.outdir import prepare_out
+
+    return prepare_out(out, [], names=OUTPUT_NAMES)
 
 
 @contextlib.contextmanager
