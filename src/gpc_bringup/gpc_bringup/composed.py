@@ -49,11 +49,10 @@ from gpc_msgs_py.contract import (  # noqa: F401  (re-exported for the launcher)
 CONTROLLER_NODES: tuple[str, ...] = tuple(controller_node(j) for j in JOINT_NAMES)
 """Fully qualified node names; the controllers are ``/gpc/joint1`` … ``/gpc/joint6``."""
 SIM_TOPICS: tuple[str, ...] = (JOINT_STATES_TOPIC, CLOCK_TOPIC, FLANGE_POSE_TOPIC, TRUE_JOINT_STATES_TOPIC,
-                               DIAGNOSTICS_TOPIC)
+                               ROBOT_DESCRIPTION_TOPIC, DIAGNOSTICS_TOPIC)
 """Topics the simulator publishes (contract topic table)."""
 STACK_TOPICS: tuple[str, ...] = (JOINT_STATES_TOPIC, EFFORT_COMMANDS_TOPIC, REFERENCE_TRAJECTORY_TOPIC,
-                                 REFERENCE_STATES_TOPIC, TF_TOPIC, ROBOT_DESCRIPTION_TOPIC,
-                                 *(status_topic(j) for j in JOINT_NAMES))
+                                 REFERENCE_STATES_TOPIC, TF_TOPIC, *(status_topic(j) for j in JOINT_NAMES))
 """Topics published by the nodes started before the simulator, or subscribed by them."""
 
 from gpc_bringup.topology import NODE_CLASSES  # noqa: E402

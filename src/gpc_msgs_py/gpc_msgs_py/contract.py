@@ -69,11 +69,6 @@ STATE_PUBLISHER_NODE: Final = "/robot_state_publisher"
 CONTROLLER_NAMESPACE: Final = "/gpc"
 
 
-STATE_PUBLISHER_NODE: Final = "/robot_state_publisher"
-TF_TOPIC: Final = "/tf"
-ROBOT_DESCRIPTION_TOPIC: Final = "/robot_description"
-
-
 def controller_node(joint: str) -> str:
     """Return the fully qualified name of the controller of ``joint``, ``/gpc/<joint>``."""
     check_joint_name(joint)
