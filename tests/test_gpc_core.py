@@ -92,7 +92,7 @@ def test_closed_loop_step_matches_hand_written_law(mode: str) -> None:
     n = 40
     y_ref, u_ref = _camacho_law(1.0, n)
     cfg = GPCConfig(mode=mode, N1=1, N2=3, Nu=3, lam=0.8, a=(-0.8,), b=(0.4, 0.6),
-                    u_min=-1e3, u_max=1e3, nr_s=0.0, rls_forgetting=1.0, rls_dead_zone=1e9)
+                    u_min=-1e3, u_max=1e3, nr_s=1e-12, rls_forgetting=1.0, rls_dead_zone=1e9)
     ctl = JointGPC(cfg)
     y = np.zeros(n + 1)
     u = np.zeros(n + 1)
@@ -123,6 +123,8 @@ def test_closed_loop_step_matches_hand_written_law(mode: str) -> None:
     ({"rls_forgetting": 1.5}, r"rls_forgetting=1.5"),
     ({"rls_delta": 0.0}, r"rls_delta=0.0"),
     ({"nr_s": -1.0}, r"nr_s=-1.0"),
+    ({"nr_s": 0.0}, r"nr_s=0.0 \(parameter nr.s\) must be finite and > 0: the barrier of eqs. \(24\)-\(25\) needs a "
+                    r"positive weight"),
     ({"nr_eps": 0.0}, r"nr_eps=0.0"),
     ({"nr_max_iter": 0}, r"nr_max_iter=0"),
     ({"nr_max_iter": float("inf")}, r"nr_max_iter=inf must be an integer"),
@@ -264,6 +266,23 @@ def test_nonfinite_solver_result_falls_back_to_clipped_analytic_law(monkeypatch:
     assert st.u_nm == pytest.approx(du[0], rel=1e-9)
     st = ctl.step(0.0, np.full(10, 1e3))  # the analytic move exceeds u_max: clipped
     assert st.fallback and st.u_nm == 5.0
+
+
+@pytest.mark.parametrize("adapt", [False, True])
+def test_nonfinite_reference_holds_the_last_input_and_recovers(adapt: bool) -> None:
+    # a NaN in w makes c (and the analytic law) NaN: N-R reports not converged, the fallback is
+    # not finite either, so the last applied input is held; a NaN never reaches the command
+    cfg = GPCConfig(mode="nr", adapt=adapt, u_min=-5.0, u_max=5.0)
+    ctl = JointGPC(cfg)
+    w = np.full(10, 1e-3)
+    u1 = ctl.step(0.0, w).u_nm
+    assert u1 != 0.0
+    bad = w.copy()
+    bad[3] = math.nan
+    st = ctl.step(0.0, bad)
+    assert st.u_nm == u1 and st.du_nm == 0.0 and st.fallback and not st.converged and st.J == math.inf
+    st = ctl.step(0.0, w)
+    assert math.isfinite(st.u_nm) and st.converged and not st.fallback
 
 
 # ---------------------------------------------------------------- nominal model
@@ -433,7 +452,7 @@ def _cb_loop(cfg: GPCConfig, n: int, ref: float = 1.0, disturbance: float = 0.0)
 @pytest.mark.parametrize("mode", ["nr", "rls"])
 def test_t_leaves_noise_free_closed_loop_unchanged(mode: str) -> None:
     base = GPCConfig(mode=mode, N1=1, N2=8, Nu=3, lam=0.3, a=(-0.8,), b=(0.4, 0.6), u_min=-1e3, u_max=1e3,
-                     nr_s=0.0)
+                     nr_s=1e-12)
     y1, u1 = _cb_loop(base, 60)
     yt, ut = _cb_loop(dataclasses.replace(base, t=T_OBS), 60)
     np.testing.assert_allclose(yt, y1, atol=1e-10)
@@ -445,7 +464,7 @@ def test_t_leaves_noise_free_closed_loop_unchanged(mode: str) -> None:
 
 
 def test_t_zero_coefficients_equal_t_one() -> None:
-    base = GPCConfig(mode="nr", N2=8, Nu=2, lam=0.3, a=(-0.8,), b=(0.4, 0.6), u_min=-1e3, u_max=1e3, nr_s=0.0)
+    base = GPCConfig(mode="nr", N2=8, Nu=2, lam=0.3, a=(-0.8,), b=(0.4, 0.6), u_min=-1e3, u_max=1e3, nr_s=1e-12)
     y1, u1 = _cb_loop(base, 30, disturbance=0.1)
     y0, u0 = _cb_loop(dataclasses.replace(base, t=(0.0, 0.0)), 30, disturbance=0.1)
     np.testing.assert_allclose(u0, u1, rtol=1e-12, atol=1e-12)

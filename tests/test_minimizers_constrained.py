@@ -119,11 +119,52 @@ def test_nonfinite_data_give_a_finite_start_and_no_silent_result(bad: float) -> 
     cl[2] = bad
     U0 = nr.start_point(cl, U_unc, [0.0] * 4)
     assert all(U_MIN < u < U_MAX for u in U0)
-    # No silent result: the non-finite datum propagates into U (the solver does not raise), and the
-    # controller, which checks U for finiteness, falls back to the clipped analytic law.
-    U, _it, _conv, phi = nr.solve_floats(cl, U0)
-    assert len(U) == 4 and not any(math.isfinite(u) for u in U), U
-    assert not math.isfinite(phi)
+    # No silent result: the non-finite datum propagates into U (the solver does not raise) and is not
+    # reported converged; the controller, which checks U for finiteness, falls back to the clipped
+    # analytic law.
+    with np.errstate(invalid="ignore"):  # inf - inf in the LAPACK path's products
+        lapack_res = nr.solve_lapack(np.array(cl), np.array(U0))
+    for res in (nr.solve_floats(cl, U0), lapack_res):
+        U, _it, conv, phi = res
+        assert len(U) == 4 and not any(math.isfinite(u) for u in U), U
+        assert not math.isfinite(phi) and not conv
+
+
+@pytest.mark.parametrize("nu", [1, 2, 3, 6, 12])
+@pytest.mark.parametrize("s", [0.0, 1e-15, 1e-8])
+@pytest.mark.parametrize("start", ["upper", "lower", "beyond", "mixed"])
+def test_iterates_on_or_beyond_a_bound_never_divide_by_zero(nu: int, s: float, start: str) -> None:
+    # With a barrier optimum beyond the bound (sqrt(s/|g|) < eps_b, or s = 0) the fraction-to-boundary
+    # steps used to round an iterate onto the bound, and the next step ratio divided by zero. Every
+    # iterate is now held at least `inner` inside the box, on both paths, which agree.
+    nr, c, U_star = _problem(nu, 2, s=s)
+    nr.max_iter = 60
+    U0 = {"upper": [U_MAX] * nu, "lower": [U_MIN] * nu, "beyond": [U_MAX + 1.0] * nu,
+          "mixed": [U_MIN if i % 2 else U_MAX for i in range(nu)]}[start]
+    for push in (1.0, -1.0):  # the unconstrained optimum beyond the upper, then the lower bound
+        cp = (-nr.Q @ np.full(nu, U_MAX + 5.0 if push > 0 else U_MIN - 5.0)).tolist()
+        a = nr.solve_floats(cp, U0)
+        b = nr.solve_lapack(np.array(cp), np.array(U0, dtype=float))
+        for U, _it, _conv, phi in (a, b):
+            assert all(U_MIN < u < U_MAX for u in U), U
+            assert math.isfinite(phi)
+        np.testing.assert_allclose(a[0], b[0], rtol=0.0, atol=1e-12)
+        assert a[1] == b[1] and a[2] == b[2]
+        # from the controller's warm start the result is the bounded optimum (every input at the bound
+        # pushed against) up to the barrier's bias; from a start at the opposite bound a held input
+        # limits the step of the others (no projected Newton), so only the above is claimed there
+        U1, _it, _conv, phi = nr.solve_floats(cp, nr.start_point(cp, np.linalg.solve(nr.Q, -np.array(cp)).tolist(), U0))
+        np.testing.assert_allclose(U1, _bounded_qp(nr.Q, np.array(cp)), atol=TOL)
+
+
+def test_barrier_box_and_weights_are_checked() -> None:
+    Q = np.eye(2)
+    with pytest.raises(ValueError, match=r"barrier box \[1.0, 1.0\] must be finite with u_min < u_max"):
+        NewtonRaphson(Q, 1.0, 1.0, 1e-8, 1e-6, 1e-7, 1.0, 5)
+    with pytest.raises(ValueError, match=r"barrier s=-1e-08 must be finite and >= 0"):
+        NewtonRaphson(Q, -1.0, 1.0, -1e-8, 1e-6, 1e-7, 1.0, 5)
+    with pytest.raises(ValueError, match=r"barrier eps_b=nan must be finite and >= 0"):
+        NewtonRaphson(Q, -1.0, 1.0, 1e-8, math.nan, 1e-7, 1.0, 5)
 
 
 @pytest.mark.parametrize(("nu", "seed"), CASES)

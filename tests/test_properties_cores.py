@@ -353,8 +353,6 @@ INVALID_FIELDS: dict[str, list[Any]] = {
 }
 
 
-@pytest.mark.xfail(strict=True, raises=ZeroDivisionError, reason="controller defect: validate() accepts nr_s = 0 but N-R then divides by "
-                   "zero at an active input limit (ZeroDivisionError in NewtonRaphson); reported for the controller")
 def test_nr_without_barrier_is_refused_or_steps_within_limits() -> None:
     from gpc_controller.controller import GPCConfig, GPCConfigError, JointGPC
 
@@ -384,11 +382,7 @@ def test_valid_gpc_configs_are_accepted_and_step_finitely_within_limits() -> Non
         y = 0.0
         at_limit = False
         for _ in range(15):
-            try:
-                res = ctrl.step(y, np.full(cfg.N2, target))
-            except ZeroDivisionError:  # the N-R defect of test_nr_step_at_an_input_bound (xfail)
-                counts["zero_division"] += 1
-                return
+            res = ctrl.step(y, np.full(cfg.N2, target))
             assert math.isfinite(res.u_nm), (cfg, res)
             assert cfg.u_min <= res.u_nm <= cfg.u_max, (cfg, res)
             at_limit |= res.u_nm in (cfg.u_min, cfg.u_max) or abs(res.u_nm) > 0.99 * min(-cfg.u_min, cfg.u_max)
@@ -399,12 +393,10 @@ def test_valid_gpc_configs_are_accepted_and_step_finitely_within_limits() -> Non
     prop()
     assert counts["stepped"] >= 150, counts
     assert counts["near_a_limit"] >= 20, f"the input limits must be exercised: {counts}"
-    if counts["zero_division"]:
-        pytest.xfail(f"N-R divided by zero in {counts['zero_division']} of {sum(counts.values())} valid configs")
 
 
-# Two valid configurations on which N-R raises ZeroDivisionError from step() (found by the property
-# above): the barrier/step test divides by the distance to a bound the iterate sits on.
+# Two valid configurations on which N-R used to raise ZeroDivisionError from step() (found by the
+# property above): the step test divided by the distance to a bound the iterate had rounded onto.
 NR_BOUND_DEFECTS = {
     "double-integrator-tiny-barrier": dict(N1=1, N2=24, Nu=2, lam=0.125, a=(-2.0, 1.0), b=(6.257010862701111e-06,),
                                            u_min=-1.0, u_max=1.0, u_init=0.0, nr_s=1e-15, nr_max_iter=3),
@@ -413,9 +405,6 @@ NR_BOUND_DEFECTS = {
 }
 
 
-@pytest.mark.xfail(strict=True, raises=ZeroDivisionError,
-                   reason="controller defect: NewtonRaphson divides by the distance to an input bound the iterate "
-                          "sits on (minimizers.py _solve_small/_step_test); reported for the controller")
 @pytest.mark.parametrize("fields", list(NR_BOUND_DEFECTS.values()), ids=list(NR_BOUND_DEFECTS))
 def test_nr_step_at_an_input_bound(fields: dict[str, Any]) -> None:
     from gpc_controller.controller import GPCConfig, JointGPC

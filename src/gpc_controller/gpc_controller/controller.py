@@ -73,7 +73,8 @@ class GPCConfig:
     rls_b0_min_ratio : float
         b0 projection bound as a fraction of ``|b0_prior|``; 0 disables.
     nr_s : float
-        Barrier weight s of eqs. (24)-(25) (>= 0).
+        Barrier weight s of eqs. (24)-(25) (> 0; without the barrier N-R has nothing that holds a
+        saturated input at its limit).
     nr_eps, nr_floor : float
         Stop rule ``|dU| <= nr_eps * max(|U|, nr_floor)``.
     nr_max_iter : int
@@ -184,10 +185,13 @@ class GPCConfig:
             raise GPCConfigError(f"rls_forgetting={self.rls_forgetting} must be in (0, 1]")
         if not (math.isfinite(self.rls_delta) and self.rls_delta > 0.0):
             raise GPCConfigError(f"rls_delta={self.rls_delta} must be > 0")
-        for name in ("rls_trace_max", "rls_dead_zone", "rls_b0_min_ratio", "nr_s"):
+        for name in ("rls_trace_max", "rls_dead_zone", "rls_b0_min_ratio"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise GPCConfigError(f"{name}={v} must be finite and >= 0")
+        if not (math.isfinite(self.nr_s) and self.nr_s > 0.0):
+            raise GPCConfigError(f"nr_s={self.nr_s} (parameter nr.s) must be finite and > 0: the barrier of "
+                                 "eqs. (24)-(25) needs a positive weight")
         if self.rls_b0_min_ratio >= 1.0:
             raise GPCConfigError(f"rls_b0_min_ratio={self.rls_b0_min_ratio} must be < 1")
         for name in ("nr_eps", "nr_floor", "nr_barrier_eps"):
@@ -203,8 +207,11 @@ class GPCStep:
     """Result of one :meth:`JointGPC.step`.
 
     ``J`` is eq. (4) at the applied solution (plus the barrier in N-R mode); ``theta`` is the model
-    used this step (eq. 13 layout; do not modify); ``fallback`` is True when the minimiser's result was
-    not finite and the clipped analytic law was applied instead.
+    used this step (eq. 13 layout; do not modify); ``converged`` is False when N-R stopped at
+    ``nr_max_iter`` (its last iterate, inside the limits, is applied) or failed; ``fallback`` is True
+    when the minimiser failed (:class:`~gpc_controller.minimizers.SolverError`) or its result was not
+    finite and the clipped analytic law was applied instead, or, were that not finite either, the
+    last applied input held (a NaN never reaches the command).
     """
 
     u_nm: float

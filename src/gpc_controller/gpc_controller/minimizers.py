@@ -203,9 +203,13 @@ class NewtonRaphson:
     :func:`ludcmp`/:func:`lubksb` up to ``LU_FLOATS_NU`` and LAPACK dgesv (getrf then getrs, one
     call) above. The instance's parameters are fixed at construction (constants are precomputed).
 
-    Every iterate stays strictly inside ``(u_min, u_max)``: the Newton step is shortened to a fraction
-    ``tau`` of the distance to the box, then backtracked (Armijo) on the cost. Stop rule:
-    ``|dU_i| <= eps * max(|U_i|, floor)`` for every i, or ``max_iter`` iterations.
+    Every iterate stays in ``[u_min + inner, u_max - inner]``, strictly inside the box, so that no
+    barrier term or step-length ratio divides by a non-positive distance: the Newton step is shortened
+    to a fraction ``tau`` of the distance to the box, then backtracked (Armijo) on the cost, and an
+    entry that rounding (or a barrier optimum beyond the bound, ``sqrt(s/|g_i|) < eps_b``) would put
+    closer to a bound than ``inner`` is projected back to that distance (the cost is then evaluated at
+    the projected point). Stop rule: ``|dU_i| <= eps * max(|U_i|, floor)`` for every i (``converged``
+    only if the cost there is finite), or ``max_iter`` iterations.
 
     Parameters
     ----------
@@ -214,11 +218,16 @@ class NewtonRaphson:
     u_min, u_max : float
         The box of the barrier (eqs. 24-25).
     s, eps_b : float
-        Barrier weight and the epsilon inside its denominators.
+        Barrier weight and the epsilon inside its denominators (both finite, >= 0).
     eps, floor : float
         Stop rule ``|dU_i| <= eps * max(|U_i|, floor)``.
     max_iter : int
         Iteration cap.
+
+    Raises
+    ------
+    ValueError
+        If the box is not finite with ``u_min < u_max``, or ``s`` or ``eps_b`` is negative or not finite.
     """
 
     tau = 0.995
@@ -240,12 +249,19 @@ class NewtonRaphson:
         self.eps = float(eps)
         self.floor = float(floor)
         self.max_iter = int(max_iter)
+        if not (math.isfinite(self.u_min) and math.isfinite(self.u_max) and self.u_min < self.u_max):
+            raise ValueError(f"barrier box [{self.u_min!r}, {self.u_max!r}] must be finite with u_min < u_max")
+        for name, v in (("s", self.s), ("eps_b", self.eps_b)):
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"barrier {name}={v!r} must be finite and >= 0")
         self.margin = 1e-6 * (self.u_max - self.u_min)
         # Iterates may come much closer to a bound than ``margin`` (the barrier optimum of a saturated
         # input is ~sqrt(s/|g|) away); ``inner`` only keeps a start point strictly inside in floating point.
         width = self.u_max - self.u_min
         big = max(abs(self.u_min), abs(self.u_max), 1.0)
-        self.inner = max(1e-12 * width, 8.0 * math.ulp(big)) if math.isfinite(width) else self.margin
+        self.inner = max(1e-12 * width, 8.0 * math.ulp(big))
+        self._lo_i = self.u_min + self.inner
+        self._hi_i = self.u_max - self.inner
         self._diag = slice(None, None, self.nu + 1)
         self._Ql = [[float(v) for v in row] for row in self.Q]
         self.small = self.nu <= SMALL_NU
@@ -764,6 +780,8 @@ class NewtonRaphson:
             except ZeroDivisionError:  # the full step lands on a pole: outside the box, r > 1
                 small, r = self._step_test(p, U)
                 phin = math.nan
+            if phin == phin and (min(Un) < lo_i or max(Un) > hi_i):
+                Un, phin = self._hold_inside(Un, c)
             if r > tau or not small:
                 if QU is None:
                     QU = Qa.dot(U).tolist()
@@ -786,15 +804,24 @@ class NewtonRaphson:
                             un = ui - alpha * d
                             Un.append(un)
                             phin += un * (0.5 * (qu + alpha * (hi * d - gi)) + ci) + s * (1.0 / (un - lo_b) + 1.0 / (hi_b - un))
+                        if min(Un) < lo_i or max(Un) > hi_i:
+                            Un, phin = self._hold_inside(Un, c)
                     if small or phin <= phi + alpha * slope:
                         break
                     alpha *= 0.5
             U, phi = Un, phin
             have_phi = True
             if small:
-                converged = True
+                converged = phi - phi == 0.0  # not at a NaN/inf point (non-finite data)
                 break
         return U, it, converged, phi
+
+    def _hold_inside(self, U: list[float], c: list[float]) -> tuple[list[float], float]:
+        """``U`` projected onto ``[u_min + inner, u_max - inner]`` and the cost there (:meth:`cost_floats`)."""
+        lo = self._lo_i
+        hi = self._hi_i
+        Up = [lo if v < lo else hi if v > hi else v for v in U]
+        return Up, self.cost_floats(Up, c)
 
     def _step_test(self, p: list[float], U: list[float]) -> tuple[bool, float]:
         """Stop test ``|dU_i| <= eps max(|U_i|, floor)`` and the largest ``|dU_i|`` / distance to its bound."""
@@ -829,7 +856,9 @@ class NewtonRaphson:
         floor = self.floor
         tau = self.tau
         armijo = self.armijo
-        U = np.minimum(np.maximum(U0, umin + self.inner), umax - self.inner)
+        lo_i = self._lo_i
+        hi_i = self._hi_i
+        U = np.minimum(np.maximum(U0, lo_i), hi_i)
         chk = U.dot(U)
         if chk != chk:  # NaN warm start
             U = np.full(self.nu, 0.5 * (umin + umax))
@@ -869,16 +898,18 @@ class NewtonRaphson:
                     r = a
             alpha = tau / r if r > tau else 1.0
             if small:
-                U = U - alpha * p
+                U = np.minimum(np.maximum(U - alpha * p, lo_i), hi_i)
                 QU = Q.dot(U)
                 phi = float(U.dot(0.5 * QU + c) + s * ((1.0 / (U - lo_b)).sum() + (1.0 / (hi_b - U)).sum()))
-                converged = True
+                converged = phi - phi == 0.0
                 break
             if not have_phi:
                 phi = float(U.dot(0.5 * QU + c) + s * (ia.sum() + ib.sum()))
             slope = -float(g.dot(p))
             for _ in range(self.max_backtracks):
                 Un = U - alpha * p
+                np.maximum(Un, lo_i, out=Un)
+                np.minimum(Un, hi_i, out=Un)
                 QUn = Q.dot(Un)
                 ian = 1.0 / (Un - lo_b)
                 ibn = 1.0 / (hi_b - Un)
