@@ -123,7 +123,7 @@ def test_closed_loop_step_matches_hand_written_law(mode: str) -> None:
     ({"rls_forgetting": 1.5}, r"rls_forgetting=1.5"),
     ({"rls_delta": 0.0}, r"rls_delta=0.0"),
     ({"nr_s": -1.0}, r"nr_s=-1.0"),
-    ({"nr_s": 0.0}, r"nr_s=0.0 \(parameter nr.s\) must be finite and > 0: the barrier of eqs. \(24\)-\(25\) needs a "
+    ({"nr_s": 0.0}, r"nr_s=0.0 must be finite and > 0: the barrier of eqs. \(24\)-\(25\) needs a "
                     r"positive weight"),
     ({"nr_eps": 0.0}, r"nr_eps=0.0"),
     ({"nr_max_iter": 0}, r"nr_max_iter=0"),

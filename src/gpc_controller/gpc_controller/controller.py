@@ -190,8 +190,8 @@ class GPCConfig:
             if not (math.isfinite(v) and v >= 0.0):
                 raise GPCConfigError(f"{name}={v} must be finite and >= 0")
         if not (math.isfinite(self.nr_s) and self.nr_s > 0.0):
-            raise GPCConfigError(f"nr_s={self.nr_s} (parameter nr.s) must be finite and > 0: the barrier of "
-                                 "eqs. (24)-(25) needs a positive weight")
+            raise GPCConfigError(f"nr_s={self.nr_s} must be finite and > 0: the barrier of eqs. (24)-(25) "
+                                 "needs a positive weight")
         if self.rls_b0_min_ratio >= 1.0:
             raise GPCConfigError(f"rls_b0_min_ratio={self.rls_b0_min_ratio} must be < 1")
         for name in ("nr_eps", "nr_floor", "nr_barrier_eps"):
