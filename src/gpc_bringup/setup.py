@@ -29,6 +29,7 @@ setup(
             'gpc_param = gpc_bringup.param_client:main',
             'foxglove_bridge = gpc_bringup.foxglove_bridge:main',
             'gpc_param_docs = gpc_bringup.param_docs:main',
+            'gpc_results = gpc_bringup.results_doc:main',
         ],
     },
 )

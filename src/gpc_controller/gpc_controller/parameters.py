@@ -97,7 +97,7 @@ PARAMETERS = ParamTable("/gpc/*", [
     _gpc("rls.dead_zone", "safeguard: skip the update when |e(t)| <= this, rad", float_range=(0.0, _BIG)),
     _gpc("rls.b0_min_ratio", "safeguard: keep b0 with the prior's sign, |b0| >= ratio*|b0 prior|; "
          "ratio in [0, 1)"),
-    _gpc("nr.s", "barrier weight s of eqs. (24)-(25)", float_range=(0.0, _BIG)),
+    _gpc("nr.s", "barrier weight s of eqs. (24)-(25), > 0"),
     _gpc("nr.eps", "relative stop rule |dU| <= eps*max(|U|, floor), > 0"),
     _gpc("nr.floor", "floor of the stop rule, N m, > 0"),
     _gpc("nr.max_iter", "Newton-Raphson iteration cap", int_range=(1, _INT_BIG)),

@@ -1,0 +1,40 @@
+"""docs/results.md is rendered from a report.json: every number in it comes from the report."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from gpc_bringup.report import build_report
+from gpc_bringup.results_doc import main, render
+
+PAPER = ("config/paper.yaml",)
+
+
+@pytest.fixture(scope="module")
+def report_json(offline_run, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("report")
+    runs = [offline_run(PAPER, mode)[0] for mode in ("nr", "rls")]
+    build_report(runs, out, extra={"layout": "offline", "config": ["paper.yaml"]}, figures=False)
+    return out / "report.json"
+
+
+def test_results_document_carries_the_reports_numbers(report_json: Path) -> None:
+    report = json.loads(report_json.read_text())
+    text = render(report, "report.json")
+    assert "The run is **valid**" in text
+    for label in ("nr", "rls"):
+        overall = report[label]["overall"]
+        assert f"{overall['final_error_max_abs_rad']:.2g}" in text
+        assert f"{overall['track_max_motion_max_rad']:.2g}" in text
+    assert "| paper nr | 0 | 0.0193 |" in text, "the paper's Table III row"
+
+
+def test_results_cli_writes_the_file_and_refuses_a_bad_report(report_json: Path, tmp_path: Path) -> None:
+    out = tmp_path / "results.md"
+    assert main([str(report_json), "-o", str(out)]) == 0
+    assert out.read_text() == render(json.loads(report_json.read_text()), report_json.name)
+    bad = tmp_path / "bad.json"
+    bad.write_text("not json")
+    assert main([str(bad), "-o", str(out)]) == 2
