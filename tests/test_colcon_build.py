@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from gpc_msgs_py.contract import EXIT_RUN_INVALID
+
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("gpc_msgs_py", "puma_sim", "gpc_controller", "trajectory_publisher", "gpc_bringup")
 
@@ -78,7 +80,9 @@ def test_installed_executable_runs(install_space: Path, ros_domain: int, tmp_pat
         f"{exe} --ros-args -p stepping:=realtime -p duration:=0.05",
         timeout=60,
     )
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    # No controller answers, so the simulator steps the 50 states, then judges the run invalid: it ran.
+    assert proc.returncode == EXIT_RUN_INVALID, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert re.search(r"run invalid: controllers missed \d+ of 50 deadlines", proc.stdout + proc.stderr), proc.stderr[-2000:]
     # It must have imported the installed copy of the package, not the source tree.
     check = _in_install(install_space, f"{sys.executable} -c 'import puma_sim; print(puma_sim.__file__)'")
     assert str(install_space) in check.stdout, check.stdout + check.stderr
