@@ -226,8 +226,8 @@ def test_unwritable_out_gives_one_line_and_exit_2(exe: Path, tmp_path: Path) -> 
     ({"mcap_recorder": {"compresion": "lz4"}}, "compresion: no such parameter of /mcap_recorder; did you mean compression?"),
     ({"/**": {"dt": 0.001}}, "dt: no such parameter of /trajectory_publisher (block /**)"),
     ({"puma_simm": {"dt": 0.001}}, "block 'puma_simm' applies to no node of the stack (/puma_sim, /trajectory_publisher, "
-                                   "/mcap_recorder, /gpc/joint1, /gpc/joint2, /gpc/joint3, /gpc/joint4, /gpc/joint5, "
-                                   "/gpc/joint6); did you mean /puma_sim?"),
+                                   "/mcap_recorder, /robot_state_publisher, /gpc/joint1, /gpc/joint2, /gpc/joint3, "
+                                   "/gpc/joint4, /gpc/joint5, /gpc/joint6); did you mean /puma_sim?"),
     ({"puma_sim": {"dt": 1}}, "/puma_sim: dt=1 must be a double (write 1.0, not 1)"),
     ({"/gpc/*": {"mode": "pid"}}, "/gpc/*: mode='pid' must be one of ['nr', 'rls']"),
     ({"puma_sim": {"payload_mass": -2.0}}, "/puma_sim: payload_mass=-2.0 must be in [0, 50]"),

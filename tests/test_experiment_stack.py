@@ -138,7 +138,7 @@ def test_short_lockstep_run_processes(exe: Path, tmp_path: Path) -> None:
     assert re.search(r"\n  sim t =\s+\d\.\d{3}/1 s\s+steps\s+\d+\s+RTF", body), body
     assert "\r" not in body
     logs = sorted(p.name for p in (out / "nr" / "logs").glob("*.log"))
-    assert logs == sorted(["puma_sim.log", "trajectory_publisher.log", "mcap_recorder.log",
+    assert logs == sorted(["puma_sim.log", "trajectory_publisher.log", "mcap_recorder.log", "robot_state_publisher.log",
                            *(f"gpc_{j}.log" for j in JOINT_NAMES)])
 
 

@@ -101,10 +101,11 @@ def judge_run(run: RunData, *, allow_short: bool = False) -> Verdict:
         at = f" at t = {safety['t_s']:.3f} s" if safety["t_s"] is not None else ""
         reasons.append(f"the safety layer stopped the arm{at}: {safety['reason'] or 'no reason given'}")
     for j, joint in enumerate(run.joint_names):
-        counts = [c for c in (rt["saturation"][joint],
-                              None if run.commands_beyond_limit is None else int(run.commands_beyond_limit[j]))
-                  if c is not None]
-        n = max(counts, default=0)
+        # The simulator counts what it applied at the limit; the bag's commands beyond the limit stand
+        # in only where it did not report (they include commands it rejected, e.g. a rogue's).
+        n = rt["saturation"][joint]
+        if n is None:
+            n = 0 if run.commands_beyond_limit is None else int(run.commands_beyond_limit[j])
         if n > 0:
             reasons.append(f"{joint}: {n} torque commands beyond the actuator limit {run.tau_max_nm[j]:g} N m "
                            f"were saturated")
