@@ -31,7 +31,8 @@ TOLERANCE_RAD = 1e-12
 """Lockstep is deterministic: each run equals the offline engine (0 difference measured)."""
 EXPECTED_TOPICS = {
     "/joint_states", "/effort_commands", "/clock", "/flange_pose", "/reference_trajectory", "/diagnostics",
-    "/reference_states", "/rosout", "/parameter_events", *(f"/gpc/{j}/status" for j in JOINT_NAMES),
+    "/reference_states", "/rosout", "/parameter_events", "/tf", "/robot_description",
+    *(f"/gpc/{j}/status" for j in JOINT_NAMES),
 }
 """Every topic the stack's nodes create (``/reference_states`` carries messages only with the
 trajectory publisher's stream on)."""

@@ -43,7 +43,7 @@ def exe() -> Path:
 def launch(exe: Path, out: Path, *args: str) -> tuple[subprocess.Popen[bytes], Path]:
     log = out.parent / f"{out.name}-launcher.log"
     with open(log, "wb") as fh:
-        proc = subprocess.Popen([str(exe), "--out", str(out), *args], stdout=fh, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen([str(exe), "--out", str(out), "--allow-short", *args], stdout=fh, stderr=subprocess.STDOUT)
     return proc, log
 
 
@@ -106,7 +106,8 @@ def run_in_pty(argv: list[str], timeout_s: float = 180.0) -> tuple[int, str]:
 
 
 def test_progress_line_on_a_terminal(exe: Path, tmp_path: Path) -> None:
-    code, text = run_in_pty([str(exe), "--mode", "nr", "--duration", "2", "--out", str(tmp_path / "exp"), "--no-report"])
+    code, text = run_in_pty([str(exe), "--mode", "nr", "--duration", "2", "--allow-short", "--out", str(tmp_path / "exp"),
+                               "--no-report"])
     assert code == EXIT_OK, text
     # Redrawn in place (carriage return, erase line) between "graph ready" and "done".
     body = text[text.index("graph ready"):text.index("[nr] done")]
