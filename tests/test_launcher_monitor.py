@@ -114,7 +114,7 @@ def test_default_supervision_options_are_fine() -> None:
     add_arguments(parser)
     args = parser.parse_args([])
     assert check_arguments(args) == []
-    assert (args.respawn_max, args.respawn_delay, args.max_uncontrolled, args.allow_node) == (3, 1.0, 3.0, [])
+    assert (args.respawn_max, args.respawn_delay, args.max_uncontrolled, args.allow_node) == (3, 1.0, None, [])
     assert check_arguments(parser.parse_args(["--allow-node", "/foxglove_bridge"])) == []
 
 
@@ -223,4 +223,4 @@ def test_start_gate_counts_only_the_runs_subscribers(stack_graph: Graph) -> None
     assert f"{DIAGNOSTICS_TOPIC}:3" in compute_gate(stack_graph, "/mcap_recorder", None)
     gate = compute_gate(stack_graph, "/mcap_recorder", None, counted={*OWN_NODES, "/gpc_experiment_1"})
     assert gate == [f"{JOINT_STATES_TOPIC}:7", "/clock:1", "/flange_pose:1", "/sim/true_joint_states:1",
-                    f"{DIAGNOSTICS_TOPIC}:2"]
+                    "/robot_description:1", f"{DIAGNOSTICS_TOPIC}:2"]

@@ -109,7 +109,7 @@ def test_a_joint_without_control_too_long(ctx: RunContext, tmp_path: Path) -> No
     values = {**STEPPED, SimDiag.per_joint(SimDiag.UNCONTROLLED_S, "joint3"): 3.5}
     sim = fake_sim(ctx, tmp_path, values, EXIT_OK, repeats=600)
     with pytest.raises(RunInvalid, match=r"run invalid: joint3 has been without control for 3.50 s "
-                                         r"\(limit --max-uncontrolled 3 s\) at sim t = 3.000 s"):
+                                         r"\(limit max_uncontrolled_time 3 s\) at sim t = 3.000 s"):
         run_supervised(ctx, sim)
 
 

@@ -304,7 +304,8 @@ def test_command_timeout_holds_then_brakes_a_moving_joint(rclpy_context, start_n
     """
     n, fault_k, hold = 150, 50, 5
     push = np.array([0.0, 0.0, 2.0, 0.0, 0.0, 0.0])
-    proc = start_node(sim_argv(n * DT, "-p", "command_timeout:=3.0", "-p", f"hold_steps:={hold}"))
+    proc = start_node(sim_argv(n * DT, "-p", "command_timeout:=3.0", "-p", f"hold_steps:={hold}",
+                               "-p", "max_uncontrolled_time:=0.5"))
     client = SimClient(rclpy_context, answer=lambda k: JOINT_NAMES if k < fault_k else [j for j in JOINT_NAMES if j != "joint3"],
                        offset=lambda k: push if k < fault_k else ZERO)
     try:
@@ -392,7 +393,8 @@ def test_safety_layer_stops_the_arm_beyond_a_limit(rclpy_context, start_node, in
 def test_realtime_silent_joint_misses_every_deadline(rclpy_context, start_node) -> None:
     """Realtime, joint 3 never answers: every step is a deadline miss, the run invalid, exit code 3."""
     n = 100
-    proc = start_node(sim_argv(n * DT, "-p", "stepping:=realtime", "-p", "command_timeout:=30.0"))
+    proc = start_node(sim_argv(n * DT, "-p", "stepping:=realtime", "-p", "command_timeout:=30.0",
+                               "-p", "max_uncontrolled_time:=0.5"))
     client = SimClient(rclpy_context, answer=lambda _k: [j for j in JOINT_NAMES if j != "joint3"])
     try:
         rc = run_until_exit(proc, client, 60.0)

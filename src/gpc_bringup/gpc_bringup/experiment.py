@@ -221,6 +221,14 @@ def sim_duration(doc: dict[str, Any]) -> float | None:
 # gpc_bringup.supervise and gpc_bringup.graph_guard; re-exported here)
 
 
+def _max_uncontrolled(doc: dict[str, Any]) -> float:
+    """The simulator's ``max_uncontrolled_time`` in ``doc`` (its parameter table's default if unset)."""
+    from puma_sim.parameters import PARAMETERS
+
+    value = _lookup(doc, SIM_NODE, "max_uncontrolled_time")
+    return float(PARAMETERS["max_uncontrolled_time"].default if value is None else value)
+
+
 def _foxglove_node() -> str:
     from gpc_bringup.foxglove_bridge import BRIDGE_NODE
 
@@ -557,11 +565,14 @@ def run_live(args: argparse.Namespace, config_path: Sequence[Path], doc: dict[st
               f"{' (localhost only)' if args.domain_id is None else ''}, config {' + '.join(map(str, config_path))}, out {args.out}",
               file=sys.stderr, flush=True)
         foxglove = (_foxglove_node(),) if args.foxglove else ()
+        if args.max_uncontrolled is not None:
+            _params(doc, SIM_NODE)["max_uncontrolled_time"] = float(args.max_uncontrolled)
+        max_uncontrolled = _max_uncontrolled(doc)
         ctx = RunContext(config=doc, out=args.out, env=env, domain_id=domain, monitor=monitor, stop=stop,
                          duration_s=args.duration, realtime=args.realtime, composed=args.composed,
                          start_timeout_s=args.start_timeout, stall_timeout_s=args.stall_timeout, grace_s=args.grace,
                          respawn_max=args.respawn_max, respawn_delay_s=args.respawn_delay,
-                         max_uncontrolled_s=args.max_uncontrolled, allowed_nodes=tuple(args.allow_node) + foxglove,
+                         max_uncontrolled_s=max_uncontrolled, allowed_nodes=tuple(args.allow_node) + foxglove,
                          foxglove=bool(foxglove))
         results: list[RunResult] = []
         invalid: tuple[str, str] | None = None

@@ -47,7 +47,6 @@ DISCOVERY_S = 1.0
 """Before a run's nodes start, the graph is watched this long for nodes already using the domain."""
 DEFAULT_RESPAWN_MAX = 3
 DEFAULT_RESPAWN_DELAY_S = 1.0
-DEFAULT_MAX_UNCONTROLLED_S = 3.0
 SUMMARY_KEYS: tuple[str, ...] = (
     SimDiag.STEPS, SimDiag.DEADLINE_MISSES, SimDiag.LATE_COMMANDS, SimDiag.OVERRUNS, SimDiag.LATENCY_P50_US,
     SimDiag.LATENCY_P99_US, SimDiag.LATENCY_MAX_US, SimDiag.SAFETY_TRIPPED, SimDiag.VALID, SimDiag.INVALID_REASONS,
@@ -106,7 +105,8 @@ class RunContext:
     grace_s: float
     respawn_max: int = DEFAULT_RESPAWN_MAX
     respawn_delay_s: float = DEFAULT_RESPAWN_DELAY_S
-    max_uncontrolled_s: float = DEFAULT_MAX_UNCONTROLLED_S
+    max_uncontrolled_s: float = math.inf
+    """The simulator's ``max_uncontrolled_time`` for this run (``--max-uncontrolled`` sets it)."""
     allowed_nodes: tuple[str, ...] = ()
     """Nodes outside the run that may use its topics (``--allow-node``)."""
     foxglove: bool = False
@@ -140,9 +140,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"(default {DEFAULT_RESPAWN_MAX}; 0: a death fails the run)")
     parser.add_argument("--respawn-delay", type=float, default=DEFAULT_RESPAWN_DELAY_S, metavar="S",
                         help=f"seconds between a node's death and its respawn (default {DEFAULT_RESPAWN_DELAY_S:g})")
-    parser.add_argument("--max-uncontrolled", type=float, default=DEFAULT_MAX_UNCONTROLLED_S, metavar="S",
-                        help="seconds a joint may be without control (the simulator's uncontrolled_s) before "
-                             f"the run is stopped as invalid, exit 3 (default {DEFAULT_MAX_UNCONTROLLED_S:g})")
+    parser.add_argument("--max-uncontrolled", type=float, default=None, metavar="S",
+                        help="simulated seconds a joint may be without control before the run is stopped as "
+                             "invalid, exit 3 (sets the simulator's max_uncontrolled_time; default: the config's)")
     parser.add_argument("--allow-node", action="append", default=[], metavar="NODE",
                         help="a node outside the run that may publish or subscribe to the stack's topics "
                              "(fully qualified, e.g. /foxglove_bridge; repeatable); any other is an intruder, exit 3")
@@ -159,7 +159,7 @@ def check_arguments(args: argparse.Namespace) -> list[str]:
         problems.append(f"--respawn-max={args.respawn_max} must be >= 0")
     for name in ("respawn_delay", "max_uncontrolled"):
         v = getattr(args, name)
-        if not (math.isfinite(v) and v >= 0):
+        if v is not None and not (math.isfinite(v) and v >= 0):
             problems.append(f"--{name.replace('_', '-')}={v} must be a number of seconds >= 0")
     return problems
 
@@ -288,7 +288,7 @@ def supervise(ctx: RunContext, mode: str, sim: ManagedProcess, others: Sequence[
         for joint, seconds in uncontrolled_s(prog.values).items():
             if seconds > ctx.max_uncontrolled_s:
                 raise RunInvalid(f"[{mode}] run invalid: {joint} has been without control for {seconds:.2f} s "
-                                 f"(limit --max-uncontrolled {ctx.max_uncontrolled_s:g} s) at sim t = "
+                                 f"(limit max_uncontrolled_time {ctx.max_uncontrolled_s:g} s) at sim t = "
                                  f"{prog.sim_time_s:.3f} s")
         seen = (prog.steps, prog.sim_time_s)
         if seen != last_seen:

@@ -75,9 +75,10 @@ PARAMETERS = ParamTable("/puma_sim", [
               "realtime: the run is invalid when more than this share of its steps missed their deadline "
               "(a command set incomplete at the step's wall-clock deadline)",
               read_only=True, float_range=(0.0, 1.0)),
-    ParamSpec("max_uncontrolled_time", 0.5,
+    ParamSpec("max_uncontrolled_time", 2.0,
               "the run is invalid when a controlled joint was without control (timed out, held or braked, "
-              "or without any command in realtime) for longer than this simulated time (s)",
+              "or without any command in realtime) for longer than this simulated time (s); the default "
+              "covers a controller respawned by gpc_experiment (its 1 s delay and a node's start-up)",
               read_only=True, float_range=(0.0, 1e6)),
 ])
 """The node's parameter table."""

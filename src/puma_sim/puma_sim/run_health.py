@@ -13,9 +13,9 @@ Verdict rules (limits are ``puma_sim`` parameters, see :mod:`puma_sim.parameters
   word). The share counts against the run's planned steps (``duration / dt``), so it never goes back
   from invalid to valid as the run goes on; an unlimited run (``duration`` 0) counts the steps taken;
 - a controlled joint was without control (timed out: held or braked; or, in realtime, no command
-  yet) for more than ``max_uncontrolled_time`` of simulated time. The default 0.5 s is 25 times the
-  default hold (``hold_steps`` 20 at 1 ms) and 5 % of the paper's 10 s run: a joint braked for longer
-  than that changes the result the run reports.
+  yet) for more than ``max_uncontrolled_time`` of simulated time (default in
+  :data:`puma_sim.parameters.PARAMETERS`: long enough for a controller that ``gpc_experiment``
+  respawns to come back, 20 % of the paper's 10 s run).
 """
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from puma_sim.parameters import PARAMETERS
 from puma_sim.safety import SafetyTrip
 
 LATENCY_BINS_PER_OCTAVE = 32
@@ -70,8 +71,8 @@ class LatencyHistogram:
 class RunLimits:
     """The verdict's limits: share of missed deadlines, simulated seconds without control per joint."""
 
-    max_deadline_miss_ratio: float = 0.01
-    max_uncontrolled_s: float = 0.5
+    max_deadline_miss_ratio: float = PARAMETERS["max_deadline_miss_ratio"].default
+    max_uncontrolled_s: float = PARAMETERS["max_uncontrolled_time"].default
 
 
 @dataclass(frozen=True)
