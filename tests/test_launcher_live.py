@@ -190,9 +190,10 @@ def test_a_node_dying_beyond_its_respawns_fails_the_run(exe: Path, tmp_path: Pat
 
 
 def stray_controller(start_node: Callable[..., NodeProcess], name: str, joint: str) -> NodeProcess:
-    """A controller started by hand: ``gpc_node`` named ``/gpc/<name>`` for ``joint``, default tuning."""
+    """A controller started by hand: ``gpc_node`` named ``/gpc/<name>`` for ``joint``, default tuning
+    within the joint's actuator limit (a node refuses limits beyond it)."""
     argv = [str(resolve_executable("gpc_controller", "gpc_node")), "--ros-args", "-r", "__ns:=/gpc",
-            "-r", f"__node:={name}", "-p", f"joint:={joint}"]
+            "-r", f"__node:={name}", "-p", f"joint:={joint}", "-p", "u_min:=-20.0", "-p", "u_max:=20.0"]
     return start_node(argv, name=f"stray_{name}")
 
 
@@ -206,7 +207,7 @@ def test_stray_controller_before_the_start_is_an_intruder(exe: Path, tmp_path: P
     text = text_of(log)
     assert code == EXIT_RUN_INVALID, text
     assert (f"[nr] another node uses the run's ROS domain {ros_domain}: node /gpc/joint3 is already running "
-            "(1 on the graph, none of them the run's)") in text
+            "(1 on the graph, none of them the run's)") in text, text
     assert not (out / "nr" / "bag").exists()  # nothing of the run was started
     assert stray.alive()
 

@@ -43,8 +43,10 @@ from gpc_bringup.topology import RESPAWNED_NODES, STACK_NODES  # noqa: E402
 OWN_NODES: tuple[str, ...] = STACK_NODES
 GUARD_PERIOD_S = 1.0
 """Seconds between two graph checks for intruders."""
-DISCOVERY_S = 1.0
-"""Before a run's nodes start, the graph is watched this long for nodes already using the domain."""
+DISCOVERY_S = 2.0
+"""Before a run's nodes start, the graph is watched this long for nodes already using the domain (the
+launcher's monitor has just joined it: on a loaded 2-core machine discovering the participants already
+there took more than 1 s)."""
 DEFAULT_RESPAWN_MAX = 3
 DEFAULT_RESPAWN_DELAY_S = 1.0
 SUMMARY_KEYS: tuple[str, ...] = (
