@@ -77,7 +77,7 @@ def client(target, rclpy_context):
 
     node = rclpy.create_node("param_test_client", context=rclpy_context)
     c = ParamClient(node, "param_target", timeout_s=15.0)
-    wait_until(lambda: c._list.service_is_ready() or not target.alive(), 20.0, "param_target services")
+    wait_until(lambda: c.services_ready() or not target.alive(), 20.0, "param_target services")
     assert target.alive(), target.output
     yield c
     node.destroy_node()

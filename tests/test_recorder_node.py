@@ -155,10 +155,8 @@ def test_sigkill_then_reindex_recovers_what_was_flushed(harness: Harness, start_
     wait_subscribed(harness, rec)
     for k in range(0, K, 50):
         harness.publish_burst(k, 50)
-    wait_until(lambda: any(int(d["messages_written"]) >= K for d in harness.diagnostics), 20.0,
-               "the recorder to report every message written", poll=harness.spin)
-    seen = len(harness.diagnostics)
-    wait_until(lambda: len(harness.diagnostics) >= seen + 2, 10.0, "two more diagnostics (a flush period)", poll=harness.spin)
+    wait_until(lambda: any(int(d["messages_flushed"]) >= K for d in harness.diagnostics), 20.0,
+               "the recorder to report every message flushed to disk", poll=harness.spin)
     rec.proc.kill()
     rec.proc.wait(10)
     assert not (out / "metadata.yaml").exists()
@@ -200,10 +198,8 @@ def test_full_disk_stops_writing_keeps_draining_and_exits_1(harness: Harness, st
         rec = start_recorder(start_node, out)
         wait_subscribed(harness, rec)
         burst(0, 20)  # flushed to disk (about 60 kB), so there is something to recover
-        wait_until(lambda: any(int(d["messages_written"]) >= 20 for d in harness.diagnostics), 20.0,
-                   "the recorder to write the first messages", poll=harness.spin)
-        seen = len(harness.diagnostics)
-        wait_until(lambda: len(harness.diagnostics) >= seen + 2, 10.0, "a flush period", poll=harness.spin)
+        wait_until(lambda: any(int(d["messages_flushed"]) >= 20 for d in harness.diagnostics), 20.0,
+                   "the recorder to flush the first messages to disk", poll=harness.spin)
         burst(20, 200)
         wait_until(lambda: any(d.get("write_error") for d in harness.diagnostics), 20.0,
                    "the recorder to report its write error", poll=harness.spin)

@@ -241,6 +241,10 @@ class ParamClient:
         self._list = node.create_client(ListParameters, f"{self.target}/list_parameters")
         self._executor: Any = None
 
+    def services_ready(self) -> bool:
+        """True once the target's get, set and list parameter services are all discovered (no waiting)."""
+        return all(c.service_is_ready() for c in (self._get, self._set, self._list))
+
     def _call(self, client: Any, request: Any) -> Any:
         from rclpy.executors import SingleThreadedExecutor
 

@@ -19,7 +19,9 @@ Thin node over :class:`gpc_msgs_py.bag.BagWriter`:
   the EventsExecutor, nothing lost (60,006 of 60,006), and ``publish_time = log_time``;
 - ready signal: the number of subscribed topics in ``/diagnostics`` at 1 Hz (``topics_subscribed``,
   ``missing_expected``) and a log line ``recording N topics`` whenever the set changes;
-- chunks go to disk as they fill and at least every :data:`FLUSH_PERIOD_S`; SIGINT/SIGTERM close
+- chunks go to disk as they fill and at least every :data:`FLUSH_PERIOD_S`; ``/diagnostics`` reports
+  ``messages_written`` (taken into the bag) and ``messages_flushed`` (the first that many are on disk,
+  as of the last periodic flush, so ``bag_reindex`` recovers at least them); SIGINT/SIGTERM close
   the bag (``run_node`` calls :meth:`McapRecorderNode.close`); after SIGKILL, ``bag_reindex`` recovers
   everything flushed;
 - a write the operating system refuses (a full disk, ENOSPC) stops the writing, not the node: it logs
@@ -111,6 +113,8 @@ class McapRecorderNode(Node):
         self._subs: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self._written_at_flush = 0
+        self.flushed = 0
+        """Messages on disk as of the last successful periodic flush (the diagnostics' ``messages_flushed``)."""
         self._closed = False
         self.write_error: BagWriteError | None = None
         """The write error that stopped the recording (``None`` while it records)."""
@@ -250,6 +254,8 @@ class McapRecorderNode(Node):
                 self._writer.flush()
             except BagWriteError as exc:
                 self._on_write_error(exc)
+            else:
+                self.flushed = written
             self._written_at_flush = written
 
     def _publish_diagnostics(self) -> None:
@@ -267,6 +273,7 @@ class McapRecorderNode(Node):
                 KeyValue(key="topics_subscribed", value=str(len(self._subs))),
                 KeyValue(key="missing_expected", value=",".join(missing)),
                 KeyValue(key="messages_written", value=str(self._writer.message_count)),
+                KeyValue(key="messages_flushed", value=str(self.flushed)),
                 KeyValue(key="output", value=self._output),
                 KeyValue(key="write_error", value=str(self.write_error or "")),
                 KeyValue(key="messages_dropped", value=str(self.dropped)),
