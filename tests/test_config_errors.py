@@ -50,9 +50,9 @@ STACK_TOPICS = {
     **{status_topic(j): ("sensor_msgs.msg", "JointState") for j in JOINT_NAMES},
 }
 LATE_DISCOVERY_S = 0.5
+"""How long the watcher keeps spinning after the process exited, for match events still in flight."""
 PARAMETER_EVENTS_TOPIC = "/parameter_events"
 """rclpy's ``Node`` creates this publisher itself, in its constructor: the record hook sees every node."""
-"""How long the watcher keeps spinning after the process exited, for match events still in flight."""
 
 SYNTAX_ERROR = "/**:\n  ros__parameters:\n    dt: [0.001\n    duration: 1.0\n"
 SYNTAX_MATCH = r"Couldn't parse params file.*bad\.yaml.*line \d+"
@@ -98,8 +98,8 @@ class PublisherWatcher:
     One subscription per topic, with the topic's type and a best-effort, volatile QoS (which every
     publisher's QoS is compatible with), counts ``total_count`` of its matched events: a match is
     counted even when the publisher is gone by the time anyone looks, unlike a poll of
-    ``count_publishers``. It can only count publishers of the watched type (rmw_fastrtps raises no
-    incompatible-type event) that DDS announces to it, i.e. of a process whose participant it has
+    ``count_publishers``. It can only count publishers of the watched type (one of another type
+    raised no incompatible-type event with rmw_fastrtps_cpp) that DDS announces to it, i.e. of a process whose participant it has
     discovered before the publisher was destroyed. A refused node often exits before that (its
     process lives tens of ms), so the test also has every child record its own publishers
     (:data:`PUBLISHER_RECORD_HOOK`).
