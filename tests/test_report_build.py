@@ -89,7 +89,7 @@ def test_markdown_has_tables_paper_values_and_figures(built: tuple[dict, Path]) 
     for published in ("0.4772", "0.7681", "2625", "3469", "0.0193", "0.1940", "-0.0020"):
         assert published in md
     figs = report["meta"]["figures"]
-    assert {"angular_paths", "torques", "cost_iterations"} <= set(figs)
+    assert {"angular_paths", "torques", "cost_iterations", "end_effector_path"} <= set(figs)
     assert {f"velocity_error_{j}" for j in JOINT_NAMES} <= set(figs)
     for rel in figs.values():
         png = out / rel

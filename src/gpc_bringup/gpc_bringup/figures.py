@@ -6,7 +6,7 @@ axes, writes one PNG and returns its path.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import matplotlib
 
@@ -158,8 +158,36 @@ def plot_cost_and_iterations(runs: Sequence[RunData], path: str | Path) -> Path:
     return _save(fig, Path(path))
 
 
-def make_figures(runs: Sequence[RunData], out_dir: str | Path) -> dict[str, Path]:
-    """Write every figure into ``out_dir``; return ``{name: path}`` in report order."""
+def plot_end_effector_path(runs: Sequence[RunData], fk: Callable[[np.ndarray], np.ndarray], path: str | Path) -> Path:
+    """The flange's path in 3D (base frame, mm) for each run beside the reference's, by forward kinematics."""
+    fig = plt.figure(figsize=(7.0, 6.0))
+    ax = fig.add_subplot(projection="3d")
+    ref = runs[0]
+    step = _stride(len(ref.t_s))
+    p_ref = np.array([fk(q) for q in ref.q_ref_rad[::step]]) * 1e3
+    ax.plot(p_ref[:, 0], p_ref[:, 1], p_ref[:, 2], "k--", lw=1.5, label="reference")
+    for r in runs:
+        k = _stride(len(r.t_s))
+        p = np.array([fk(q) for q in r.q_rad[::k]]) * 1e3
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], lw=1.0, label=r.label)
+    for name, q in (("start", ref.q_initial_rad), ("goal", ref.q_desired_rad)):
+        x, y, z = np.asarray(fk(q)) * 1e3
+        ax.scatter([x], [y], [z], s=25)
+        ax.text(x, y, z, f" {name}", fontsize=8)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
+    ax.set_title("End-effector (flange) path, base frame")
+    ax.legend(fontsize=8)
+    return _save(fig, Path(path))
+
+
+def make_figures(runs: Sequence[RunData], out_dir: str | Path,
+                 fk: Callable[[np.ndarray], np.ndarray] | None = None) -> dict[str, Path]:
+    """Write every figure into ``out_dir``; return ``{name: path}`` in report order.
+
+    With ``fk`` (joint angles -> flange position, m) the end-effector path is drawn in 3D too.
+    """
     joints = _check(runs)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -168,4 +196,6 @@ def make_figures(runs: Sequence[RunData], out_dir: str | Path) -> dict[str, Path
         figs[f"velocity_error_{joint}"] = plot_velocity_and_error(runs, joint, out / f"velocity_error_{joint}.png")
     figs["torques"] = plot_torques(runs, out / "torques.png")
     figs["cost_iterations"] = plot_cost_and_iterations(runs, out / "cost_iterations.png")
+    if fk is not None:
+        figs["end_effector_path"] = plot_end_effector_path(runs, fk, out / "end_effector_path.png")
     return figs

@@ -291,7 +291,7 @@ def build_report(
     if figures:
         from gpc_bringup.figures import make_figures
 
-        fig_paths = make_figures(runs, out / "figures")
+        fig_paths = make_figures(runs, out / "figures", fk=fk)
     report["paper"] = PAPER
     report["meta"] = {
         "definitions": dict(DEFINITIONS),
