@@ -42,8 +42,9 @@ def test_rls_recovers_from_a_simulator_reset(fault_k: int, reset_estimator: bool
     # simulator never had to clip one, so what it applied is exactly what was commanded
     assert np.all(np.abs(u) <= limits), f"commanded {np.max(np.abs(u), axis=0)} N m, limits {limits}"
     np.testing.assert_array_equal(applied, u)
-    # the step is large: some joint is driven to its limit (the recovery is not trivially gentle)
-    assert np.any(np.abs(u) >= limits * (1 - 1e-9))
+    # the reset is a large step, but the controllers rejoin their references along a bounded catch-up,
+    # not bang-bang: no commanded torque reaches a limit (peaks 0.54 to 0.91 of it, depending on the step)
+    assert np.all(np.abs(u) < limits * (1 - 1e-9)), f"commanded {np.max(np.abs(u), axis=0)} N m, limits {limits}"
     # achieved: 1.8e-7 .. 3.3e-5 rad (the worst: reset at 800, mid-move)
     assert np.max(np.abs(err)) < FINAL_TOL_RAD, f"final errors {err} rad {RECOVERY_STEPS} steps after a reset at {fault_k}"
 
