@@ -23,7 +23,7 @@ from rostest_utils import wait_until
 LINKS = ["link1", "link2", "link3", "link4", "link5", "link6", "flange"]
 N_STATES = 600          # 0.6 s of 1 kHz states
 STATES_PER_TF = 10      # publish_frequency 100 Hz
-MAX_MISSED_AT_START = 5
+MAX_MISSED_AT_START = 20  # /tf sent before its reliable match with the recorder completes is lost (seen: 10 under load)
 
 
 @pytest.fixture(scope="module")
@@ -153,6 +153,7 @@ def test_tf_in_a_bag_equals_forward_kinematics(rclpy_context: Any, start_node: C
         assert rsp.alive(), rsp.output
         wait_until(lambda: "recording 3 topics" in rec.output or not rec.alive(), 30.0, "the recorder to see /tf and /robot_description", poll=spin)
         assert rec.alive(), rec.output
+        wait_until(lambda: node.count_subscribers(TF_TOPIC) >= 1, 30.0, "the recorder's /tf subscription on the graph", poll=spin)
         for k in range(N_STATES):
             pub.publish(make_joint_state(list(JOINT_NAMES), 10**6 * k, _state_q(k), [0.0] * 6, [0.0] * 6))
             if k % 100 == 99:
