@@ -90,6 +90,21 @@ def run_rogue(topic: str, max_count: int, max_seconds: float, wait_subscribers: 
             break
         time.sleep(0.01)
     matched = pub.get_subscription_count()
+    # Flood a running loop: start once the simulator has stepped (a /clock past 0). A flood from before
+    # state 0 can keep a controller from ever giving its first answer, which the simulator waits for.
+    from rosgraph_msgs.msg import Clock
+
+    from gpc_msgs_py.contract import CLOCK_TOPIC
+    from gpc_msgs_py.qos import CLOCK_QOS
+
+    stepped = {"flag": False}
+
+    def _on_clock(m: Clock) -> None:
+        stepped["flag"] = stepped["flag"] or m.clock.sec > 0 or m.clock.nanosec > 0
+
+    node.create_subscription(Clock, CLOCK_TOPIC, _on_clock, CLOCK_QOS)
+    while not stepped["flag"] and not stop["flag"] and time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.05)
     count = 0
     t0 = time.monotonic()
     end = t0 + max_seconds
@@ -183,7 +198,7 @@ def run_stack(out: Path, domain: int, *, mode: str = "nr", duration_s: float = 1
     launcher_log = log_dir / f"{out.name}-launcher.log"
     exe = resolve_executable("gpc_bringup", "gpc_experiment")
     argv = [str(exe), "--mode", mode, "--duration", str(duration_s), "--allow-short", "--out", str(out), "--domain-id", str(domain),
-            "--no-report", *extra_args]
+            "--no-report", "--allow-node", "/rogue_flood", *extra_args]
     rogue_proc = None
     rogue_out = log_dir / f"{out.name}-rogue.json"
     watch = MemoryWatch()
@@ -191,7 +206,7 @@ def run_stack(out: Path, domain: int, *, mode: str = "nr", duration_s: float = 1
         launcher = subprocess.Popen(argv, env=env, stdout=fh, stderr=subprocess.STDOUT)
     try:
         if flood_topic is not None:
-            wait_subs = 2 if flood_topic == "/effort_commands" else 7
+            wait_subs = 2 if flood_topic == "/effort_commands" else 8  # 6 controllers, recorder, state publisher
             rlog = open(rogue_out, "wb")
             rogue_proc = subprocess.Popen(
                 [sys.executable, str(_bench_path()), "rogue", "--topic", flood_topic, "--max-count", str(max_count),
