@@ -84,3 +84,22 @@ class NodeProcess:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def launch_experiment(exe: Path, out: Path, *args: str) -> tuple[subprocess.Popen[bytes], Path]:
+    """Start ``gpc_experiment --out OUT --allow-short ARGS``; its output goes to ``OUT-launcher.log``."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    log = out.parent / f"{out.name}-launcher.log"
+    with open(log, "wb") as fh:
+        proc = subprocess.Popen([str(exe), "--out", str(out), "--allow-short", *args], stdout=fh, stderr=subprocess.STDOUT)
+    return proc, log
+
+
+def finish_experiment(proc: subprocess.Popen[bytes], timeout_s: float) -> int:
+    """Wait for a launcher with a deadline; on expiry stop it with SIGINT (its nodes and bags are closed) and raise."""
+    try:
+        return proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(30)
+        raise

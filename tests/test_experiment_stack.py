@@ -19,7 +19,7 @@ import pytest
 from gpc_bringup.offline import run_offline
 from gpc_msgs_py.contract import EXIT_INTERRUPTED, EXIT_RUN_FAILED, JOINT_NAMES
 from gpc_msgs_py.executables import resolve_executable
-from rostest_utils import wait_until
+from rostest_utils import finish_experiment, launch_experiment, wait_until
 
 pytestmark = pytest.mark.ros
 
@@ -37,21 +37,11 @@ def exe() -> Path:
 
 
 def launch(exe: Path, out: Path, *args: str) -> tuple[subprocess.Popen[bytes], Path]:
-    out.mkdir(parents=True, exist_ok=True)
-    log = out.parent / f"{out.name}-launcher.log"
-    fh = open(log, "wb")
-    proc = subprocess.Popen([str(exe), "--out", str(out), "--allow-short", *args], stdout=fh, stderr=subprocess.STDOUT)
-    fh.close()
-    return proc, log
+    return launch_experiment(exe, out, *args)
 
 
 def finish(proc: subprocess.Popen[bytes], timeout_s: float = 180.0) -> int:
-    try:
-        return proc.wait(timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.send_signal(signal.SIGINT)
-        proc.wait(30)
-        raise
+    return finish_experiment(proc, timeout_s)
 
 
 def read_joint_states(bag: Path) -> tuple[np.ndarray, np.ndarray]:

@@ -22,7 +22,7 @@ import pytest
 from gpc_bringup.offline import run_offline
 from gpc_msgs_py.contract import EXIT_OK, EXIT_RUN_FAILED, EXIT_RUN_INVALID, JOINT_NAMES
 from gpc_msgs_py.executables import resolve_executable
-from rostest_utils import NodeProcess, wait_until
+from rostest_utils import finish_experiment, launch_experiment, NodeProcess, wait_until
 
 pytestmark = pytest.mark.ros
 
@@ -41,19 +41,11 @@ def exe() -> Path:
 
 
 def launch(exe: Path, out: Path, *args: str) -> tuple[subprocess.Popen[bytes], Path]:
-    log = out.parent / f"{out.name}-launcher.log"
-    with open(log, "wb") as fh:
-        proc = subprocess.Popen([str(exe), "--out", str(out), "--allow-short", *args], stdout=fh, stderr=subprocess.STDOUT)
-    return proc, log
+    return launch_experiment(exe, out, *args)
 
 
 def finish(proc: subprocess.Popen[bytes], timeout_s: float = 240.0) -> int:
-    try:
-        return proc.wait(timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.send_signal(signal.SIGINT)
-        proc.wait(30)
-        raise
+    return finish_experiment(proc, timeout_s)
 
 
 def text_of(log: Path) -> str:

@@ -327,28 +327,7 @@ INVALID_FIELDS: dict[str, list[Any]] = {
     "u_init": [math.nan, 1e6, -1e6],
     "rls_forgetting": [0.0, 1.0 + 1e-9, -0.5, math.nan],
     "rls_delta": [0.0, -1.0, math.inf],
-    "nr_s": [-1e-12, math.nan, math.inf],
-    "nr_max_iter": [0, -1, 2.5],
-}
-
-
-# field -> values that make an otherwise valid configuration invalid
-INVALID_FIELDS: dict[str, list[Any]] = {
-    "mode": ["NR", "", None, 1],
-    "N1": [0, -1, 1.5, None, True, math.nan],
-    "N2": [0, 1001, "20", math.inf],
-    "Nu": [0, 1000, None],
-    "lam": [0.0, -1e-8, math.nan, math.inf, (1e-8, 1e-8, 1e-8, 1e-8, 1e-8, 1e-8, 1e-8)],
-    "b": [(), (0.0, 1e-7), (math.nan,), (1e-7, math.inf)],
-    "a": [(math.nan,), (-2.0, math.inf)],
-    "t": [(-2.0, 1.0), (1.5,), (math.nan,), ("x",)],
-    "delay": [-1, 0.5, 1000],
-    "u_min": [math.nan, -math.inf, 1e6],
-    "u_max": [math.inf, -1e6],
-    "u_init": [math.nan, 1e6, -1e6],
-    "rls_forgetting": [0.0, 1.0 + 1e-9, -0.5, math.nan],
-    "rls_delta": [0.0, -1.0, math.inf],
-    "nr_s": [-1e-12, math.nan, math.inf],
+    "nr_s": [0.0, -1e-12, math.nan, math.inf],
     "nr_max_iter": [0, -1, 2.5],
 }
 
