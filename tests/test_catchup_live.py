@@ -22,7 +22,7 @@ from test_fault_stack import Observer, gpc_argv, observer, start_stack, write_pa
 pytestmark = pytest.mark.ros
 
 FAULT_K = 1500
-OVERSHOOT_MAX_FRACTION = 0.05  # the requirement (issue 12, item 3)
+OVERSHOOT_MAX_FRACTION = 0.05  # the requirement: overshoot <= 5 % of the gap
 OVERSHOOT_MAX_RAD = 1.5e-4  # achieved 1.1e-5 rad on a 0.1265 rad gap (as offline, tests/test_catchup_offline.py)
 MIN_GAP_RAD = 0.02
 FINAL_TOL_RAD = 1e-6

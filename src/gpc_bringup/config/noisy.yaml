@@ -2,7 +2,7 @@
 #   gpc_experiment --config src/gpc_bringup/config/paper.yaml --config src/gpc_bringup/config/noisy.yaml
 # The encoders of a real PUMA resolve about 1e-4 rad per count at the joint; 62832 counts per
 # revolution is 2*pi / 1e-4. On top of it a little Gaussian noise, deterministic under the seed.
-# Target (issue 6): the TRUE final error within 1-2 counts (1-2e-4 rad), with no limit cycle worse.
+# Target: the TRUE final error within 1-2 counts (1-2e-4 rad), with no limit cycle worse.
 puma_sim:
   ros__parameters:
     measurement.enabled: true

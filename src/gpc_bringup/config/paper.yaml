@@ -12,7 +12,7 @@
 #   - the reference: a quintic (minimum-jerk) move over `move_time`, then hold until 10 s;
 #   - horizons, lambda, barrier weight s, torque limits;
 #   - the drive-train armature G^2 Jm is part of the plant (the real arm is geared; without it the
-#     wrist is nearly massless and a per-joint SISO design is ill-posed, shared/reference/puma560.md);
+#     wrist is nearly massless and a per-joint SISO design is ill-posed (Armstrong, Khatib & Burdick 1986; Corke 1996));
 #   - each joint's nominal CARIMA model (the N-R fixed model and the RLS prior) is a zero-order-hold
 #     double integrator with the joint's inertia M_ii(q0) + armature at the initial pose, and
 #     u_init is the gravity torque at q0 (bumpless start from a brake-held arm). Both are COMPUTED,

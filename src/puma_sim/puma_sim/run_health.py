@@ -9,8 +9,7 @@ Verdict rules (limits are ``puma_sim`` parameters, see :mod:`puma_sim.parameters
 - realtime: more than ``max_deadline_miss_ratio`` of the run's steps were deadline misses. The
   default 0.01 lets a controller miss one step in a hundred: a missed step applies the previous
   command once more, a one-step delay the GPC design tolerates now and then, while a loop that keeps
-  missing runs on a delay it was not designed for (issue: ``--realtime`` diverged at 1 kHz with no
-  word). The share counts against the run's planned steps (``duration / dt``), so it never goes back
+  missing runs on a delay it was not designed for. The share counts against the run's planned steps (``duration / dt``), so it never goes back
   from invalid to valid as the run goes on; an unlimited run (``duration`` 0) counts the steps taken;
 - a controlled joint was without control (timed out: held or braked; or, in realtime, no command
   yet) for more than ``max_uncontrolled_time`` of simulated time (default in
