@@ -38,3 +38,15 @@ def test_results_cli_writes_the_file_and_refuses_a_bad_report(report_json: Path,
     bad = tmp_path / "bad.json"
     bad.write_text("not json")
     assert main([str(bad), "-o", str(out)]) == 2
+
+
+def test_shipped_results_are_the_shipped_report_and_the_readme_quotes_them() -> None:
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    report = json.loads((docs / "results.json").read_text())
+    text = (docs / "results.md").read_text()
+    assert text == render(report, "results.json"), "docs/results.md is stale: gpc_results docs/results.json"
+    assert report["valid"] is True
+    readme = (docs.parent / "README.md").read_text()
+    for label in ("nr", "rls"):
+        final = f"{report[label]['overall']['final_error_max_abs_rad']:.1e}"
+        assert final in readme, f"the README's {label} final error is not the shipped report's {final}"
