@@ -35,7 +35,20 @@ def rclpy_context(ros_domain: int, tmp_path: Path, monkeypatch: pytest.MonkeyPat
     try:
         yield ctx
     finally:
+        # A node left alive keeps its DDS participant in the domain after the test: the next test that
+        # reserves this domain would see it as a foreign node. Destroy every node of this context first.
+        import gc
+
+        from rclpy.node import Node
+
+        for obj in gc.get_objects():
+            if isinstance(obj, Node) and obj.context is ctx:
+                try:
+                    obj.destroy_node()
+                except Exception:  # noqa: BLE001 - already destroyed with its executor
+                    pass
         ctx.try_shutdown()
+        ctx.destroy()
 
 
 @pytest.fixture

@@ -218,7 +218,7 @@ def test_stray_controller_during_the_run_is_an_intruder(exe: Path, tmp_path: Pat
     text = text_of(log)
     assert code == EXIT_RUN_INVALID, text
     assert re.search(r"node /gpc/joint7 (publishes /effort_commands \(7 publishers, the run's nodes make 6\)|"
-                     r"subscribes to /joint_states \(8 subscribers, the run's nodes make 7\))", text), text
+                     r"subscribes to /joint_states \(9 subscribers, the run's nodes make 8\))", text), text
     assert (out / "nr" / "bag" / "metadata.yaml").is_file(), "the bag was not closed"
 
 
