@@ -34,9 +34,8 @@ import yaml
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 
-EXIT_OK = 0
-EXIT_REJECTED = 1
-EXIT_USAGE = 2
+from gpc_msgs_py.contract import EXIT_CONFIG_ERROR as EXIT_USAGE, EXIT_OK, EXIT_RUN_FAILED as EXIT_REJECTED
+
 CALL_ATTEMPTS = 3
 """Requests sent per service call before a node counts as not answering (see ``ParamClient._call``)."""
 
