@@ -38,15 +38,16 @@ def rclpy_context(ros_domain: int, tmp_path: Path, monkeypatch: pytest.MonkeyPat
         # A node left alive keeps its DDS participant in the domain after the test: the next test that
         # reserves this domain would see it as a foreign node. Destroy every node of this context first.
         import gc
+        import weakref
 
         from rclpy.node import Node
 
         for obj in gc.get_objects():
-            if isinstance(obj, Node) and obj.context is ctx:
-                try:
+            try:
+                if type(obj) is not weakref.ProxyType and isinstance(obj, Node) and obj.context is ctx:
                     obj.destroy_node()
-                except Exception:  # noqa: BLE001 - already destroyed with its executor
-                    pass
+            except Exception:  # noqa: BLE001 - a dead weak proxy, or a node already destroyed
+                pass
         ctx.try_shutdown()
         ctx.destroy()
 

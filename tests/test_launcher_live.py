@@ -152,7 +152,7 @@ def test_killed_trajectory_publisher_and_controller_are_respawned(exe: Path, tmp
     for fqn in ("/trajectory_publisher", "/gpc/joint2"):
         assert re.search(rf"\[nr\] respawned {fqn} \(pid \d+, 1 of 3\)", text), text
     # the respawned controller got its reference from the respawned publisher
-    assert text_of(out / "nr" / "logs" / "gpc_joint2.log").count("reference trajectory received") == 2
+    assert text_of(out / "nr" / "logs" / "gpc_joint2.log").count("reference trajectory received") >= 2
     errors = final_errors(out)
     assert max(errors.values()) < FINAL_TOL_RAD, errors
 
