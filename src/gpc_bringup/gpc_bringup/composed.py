@@ -8,10 +8,16 @@ then counts the subscriptions of the simulator's topics. Nothing is lost before 
 run is deterministic.
 
 Composed mode (``python -m gpc_bringup.composed PARAMS``, started by ``gpc_experiment --composed``):
-every node object is built in this one process (``cli_args`` carrying the run's parameter file and
-node name, ``use_global_arguments=False``) and all are spun by one ``EventsExecutor`` with
-``spin_once(timeout)`` until the simulator's ``done`` is set; then each node's ``close()`` runs (the
-recorder closes its bag). On 2 cores this avoids the inter-process hops of every lockstep step.
+every node of the control stack is built in this one process (``cli_args`` carrying the run's
+parameter file and node name, ``use_global_arguments=False``): the simulator, the six controllers,
+robot_state_publisher and the trajectory publisher. As ``ros2_control`` runs its controllers in the
+control loop's process, the controllers and robot_state_publisher are *in-loop*: the simulator's loop
+(:meth:`puma_sim.sim_node.PumaSimNode.run_loop`, on its own thread) hands them each state directly and
+publishes their commands as one ``/effort_commands`` message per state; no state or command goes
+through the middleware inside the loop. The main thread spins every node on one ``EventsExecutor``
+(parameters, services, the trajectory, ``/clock``) until the simulator's ``done`` is set; then each
+node's ``close()`` runs. The recorder runs in its own process, as ``ros2 bag record`` does, on the
+other core (the launcher starts it first; ``--no-recorder`` starts without waiting for one).
 """
 from __future__ import annotations
 
@@ -19,6 +25,7 @@ import argparse
 import importlib
 import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,6 +63,10 @@ STACK_TOPICS: tuple[str, ...] = (JOINT_STATES_TOPIC, EFFORT_COMMANDS_TOPIC, REFE
 """Topics published by the nodes started before the simulator, or subscribed by them."""
 
 from gpc_bringup.topology import NODE_CLASSES  # noqa: E402
+
+
+SWITCH_INTERVAL_S = 0.0002
+"""sys.setswitchinterval of the composed process: the longest the control loop waits for the GIL."""
 
 
 class StackStartError(RuntimeError):
@@ -181,8 +192,11 @@ def node_cli_args(params_file: Path, fqn: str) -> list[str]:
 
 
 def run_composed(params_file: Path, *, gate_from_graph: bool = True, start_timeout_s: float = 60.0,
-                 recorded_topics: Sequence[str] | None = None) -> int:
-    """Build every node of the stack in this process, spin them on one EventsExecutor, close them.
+                 recorded_topics: Sequence[str] | None = None, recorder: str | None = RECORDER_NODE) -> int:
+    """Build the control stack in this process, run the simulator's loop, spin the rest, close them.
+
+    ``recorder`` names the recorder node (in another process) whose subscriptions the start gate
+    waits for; ``None``: none.
 
     Returns the simulator node's ``exit_code`` when it finished (0, or
     :data:`~gpc_msgs_py.contract.EXIT_RUN_INVALID` for a run it marked invalid), 1 on a start
@@ -204,42 +218,62 @@ def run_composed(params_file: Path, *, gate_from_graph: bool = True, start_timeo
     executor = EventsExecutor()
     code = 0
     try:
-        def build(name: str, overrides: list[Parameter] | None = None) -> Any:
+        def build(name: str, overrides: list[Parameter] | None = None, **extra: Any) -> Any:
             cls = _load_class(NODE_CLASSES[name])
             kwargs: dict[str, Any] = {"cli_args": node_cli_args(params_file, name), "use_global_arguments": False}
             if overrides:
                 kwargs["parameter_overrides"] = overrides
-            n = cls(**kwargs)
+            n = cls(**kwargs, **extra)
             nodes.append(n)
             executor.add_node(n)
             return n
 
-        # One EventsExecutor for all nodes: it cannot pass message info (rclpy 7.1.6), so the
-        # composed recorder stores publish_time = log_time.
-        recorder = build(RECORDER_NODE, [Parameter("source_timestamps", Parameter.Type.BOOL, False)])
-        build(TRAJECTORY_NODE)
-        build(STATE_PUBLISHER_NODE)
-        for name in CONTROLLER_NODES:
-            build(name)
+        graph = build(TRAJECTORY_NODE)
+        state_publisher = build(STATE_PUBLISHER_NODE, in_loop=True)
+        controllers = [build(name, in_loop=True) for name in CONTROLLER_NODES]
         overrides = None
         if gate_from_graph:
-            wait_for(lambda: check_ready(recorder, CONTROLLER_NODES, RECORDER_NODE, recorded_topics).ready,
+            wait_for(lambda: check_ready(graph, (), recorder, recorded_topics).ready,
                      start_timeout_s, lambda: executor.spin_once(timeout_sec=0.05),
-                     lambda: ", ".join(check_ready(recorder, CONTROLLER_NODES, RECORDER_NODE, recorded_topics).missing))
-            gate = compute_gate(recorder, RECORDER_NODE, recorded_topics,
-                                sim_topics(load_param_file(params_file)))
+                     lambda: ", ".join(check_ready(graph, (), recorder, recorded_topics).missing))
+            # In-loop, the simulator is the publisher of /effort_commands too.
+            gate = compute_gate(graph, recorder, recorded_topics,
+                                (*sim_topics(load_param_file(params_file)), EFFORT_COMMANDS_TOPIC))
             print(f"[composed] start gate: {gate}", flush=True)
             overrides = [Parameter("wait_for_subscribers", Parameter.Type.STRING_ARRAY, gate)]
-        sim = build(SIM_NODE, overrides)
+        sim = build(SIM_NODE, overrides, in_loop=True)
+        sim.attach_in_loop(controllers, observers=[state_publisher])
+        for n in (*controllers, state_publisher):
+            n.call_in_loop = sim.call_in_loop
+        loop_error: list[BaseException] = []
+
+        def loop() -> None:
+            try:
+                sim.run_loop(lambda: stop["flag"])
+            except BaseException as exc:  # noqa: BLE001 - reported by the main thread
+                loop_error.append(exc)
+                stop["flag"] = True
+
+        # A thread waiting for the GIL gets it after at most this long (default 5 ms: five steps at 1 kHz).
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        loop_thread = threading.Thread(target=loop, name="control_loop", daemon=True)
         t0 = time.monotonic()
-        while not stop["flag"] and rclpy.ok() and not getattr(sim, "done", False):
+        loop_thread.start()
+        while not stop["flag"] and rclpy.ok() and not sim.done:
             executor.spin_once(timeout_sec=0.05)
-        if stop["flag"]:
+        interrupted = stop["flag"] and not loop_error
+        stop["flag"] = True
+        loop_thread.join(timeout=5.0)
+        if loop_error:
+            exc = loop_error[0]
+            print(f"[composed] the control loop failed: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+            code = EXIT_RUN_FAILED
+        elif interrupted or not sim.done:
             code = EXIT_INTERRUPTED
         else:
             # The simulator's own verdict (EXIT_RUN_INVALID for a run it marked invalid) is the process's.
-            code = int(getattr(sim, "exit_code", EXIT_OK) or EXIT_OK)
-        print(f"[composed] spun {time.monotonic() - t0:.2f} s wall, sim done={getattr(sim, 'done', False)}", flush=True)
+            code = int(sim.exit_code or EXIT_OK)
+        print(f"[composed] spun {time.monotonic() - t0:.2f} s wall, sim done={sim.done}", flush=True)
     except StackStartError as exc:
         print(f"[composed] {exc}", file=sys.stderr, flush=True)
         code = EXIT_RUN_FAILED
@@ -266,12 +300,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--no-gate", action="store_true", help="use the file's wait_for_subscribers as it is")
     parser.add_argument("--start-timeout", type=float, default=60.0)
     parser.add_argument("--topics", nargs="*", default=None, help="topics the recorder records (default all)")
+    parser.add_argument("--no-recorder", action="store_true", help="do not wait for the recorder's subscriptions")
     args = parser.parse_args(argv)
     if not args.params_file.is_file():
         print(f"[composed] parameter file {args.params_file} does not exist", file=sys.stderr)
         return 2
     return run_composed(args.params_file, gate_from_graph=not args.no_gate, start_timeout_s=args.start_timeout,
-                        recorded_topics=args.topics)
+                        recorded_topics=args.topics, recorder=None if args.no_recorder else RECORDER_NODE)
 
 
 if __name__ == "__main__":

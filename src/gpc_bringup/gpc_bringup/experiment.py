@@ -281,12 +281,16 @@ def run_one(ctx: RunContext, mode: str) -> RunResult:
             if topics:
                 cmd += ["--topics", *topics]
             sim_proc = ManagedProcess("composed", cmd, log_dir / "composed.log", fqn="composed")
-            others: list[ManagedProcess] = []
+            # The recorder is its own process, as ros2 bag record is: the other core writes the bag.
+            recorder = _node_process(RECORDER_NODE, params, log_dir)
+            others: list[ManagedProcess] = [recorder]
             gate = ["(computed in the composed process)"]
-            groups = [[sim_proc]]
+            groups = [[sim_proc], [recorder]]
+            recorder.start(env)
             sim_proc.start(env)
-            _write_pids(run_dir, [sim_proc])
-            print(f"[{mode}] composed stack started (pid {sim_proc.pid}), log {sim_proc.log_path}", file=sys.stderr)
+            _write_pids(run_dir, [recorder, sim_proc])
+            print(f"[{mode}] composed stack started (pid {sim_proc.pid}, recorder pid {recorder.pid}), log "
+                  f"{sim_proc.log_path}", file=sys.stderr)
         else:
             recorder = _node_process(RECORDER_NODE, params, log_dir)
             traj = _node_process(TRAJECTORY_NODE, params, log_dir)

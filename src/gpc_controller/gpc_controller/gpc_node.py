@@ -27,11 +27,17 @@ Behaviour
 - A bad JointState (unknown/missing joint, no position, non-finite) is counted and logged throttled
   and not answered; the core does not step. In lockstep the simulator then holds this joint's last
   command and, if no valid state is answered, applies its command-timeout policy.
+- In-loop (``GPCNode(in_loop=True)``, the composed layout, as ``ros2_control``'s controller manager
+  calls its controllers' ``update``): the node subscribes to no ``/joint_states`` and publishes no
+  command of its own. The simulator's loop, in the same process, calls :meth:`GPCNode.answer` with
+  each state and publishes the commands of all its in-loop joints as one ``/effort_commands`` message.
+  Parameters, the trajectory, status and diagnostics are as above; an accepted parameter change and
+  a new trajectory are handed to :attr:`GPCNode.call_in_loop` (the loop applies them between steps).
 """
 from __future__ import annotations
 
 import sys
-from typing import Any
+from typing import Any, Callable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
@@ -59,8 +65,11 @@ from gpc_msgs_py.trajectory import ReferenceTrajectory, TrajectoryError
 class GPCNode(Node):
     """One joint's GPC controller node (see the module docstring)."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, *, in_loop: bool = False, **kwargs: Any) -> None:
         super().__init__("gpc_node", **kwargs)
+        self.in_loop = bool(in_loop)
+        self.call_in_loop: Callable[[Callable[[], None]], None] = _call_now
+        """Where changes from the executor's thread are applied: at once, or the in-loop simulator's queue."""
         try:
             declare_parameters(self, PARAMETERS)
         except ConfigError:
@@ -89,6 +98,7 @@ class GPCNode(Node):
         self._no_reference = "no reference trajectory received on " + REFERENCE_TRAJECTORY_TOPIC
         self._unanswered = 0
         self._last_cmd: JointState | None = None
+        self._last_u: float | None = None
         self._last_solve_us = 0.0
         self._last_iterations = 0
         self._names = [self._joint]
@@ -96,17 +106,23 @@ class GPCNode(Node):
         self._cmd_msg = make_effort_command(self._names, [cfg.u_init], 0)
         self._status = StatusEncoder()
 
-        self._cmd_pub = self.create_publisher(JointState, EFFORT_COMMANDS_TOPIC, COMMAND_QOS)
+        self._cmd_pub = None if self.in_loop else self.create_publisher(JointState, EFFORT_COMMANDS_TOPIC, COMMAND_QOS)
         self._status_pub = self.create_publisher(JointState, status_topic(self._joint), STATUS_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS)
         self.create_subscription(JointTrajectory, REFERENCE_TRAJECTORY_TOPIC, self._on_trajectory, LATCHED_QOS)
-        self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_state, STATE_QOS)
+        if not self.in_loop:
+            self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_state, STATE_QOS)
         self.create_timer(1.0, self._on_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"GPC for {self._joint}: mode={cfg.mode} N1={cfg.N1} N2={cfg.N2} Nu={cfg.Nu} "
                                f"adapt={cfg.adapt} u in [{cfg.u_min:g}, {cfg.u_max:g}] N m "
                                f"(actuator limit {self._limits[self._joint]:g} N m)")
 
     # -- counters (read by tests and diagnostics) ------------------------------------------------
+    @property
+    def joint(self) -> str:
+        """The joint this node controls."""
+        return self._joint
+
     @property
     def steps(self) -> int:
         return self._loop.steps
@@ -134,8 +150,11 @@ class GPCNode(Node):
             cand = joint_loop_from_parameters(self._values(overrides), robot=self._limits, node=self._fqn)
         except (GPCConfigError, TypeError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        self._loop.catchup_limits = cand.catchup_limits
-        self._loop.reconfigure(cand.config)
+        def apply() -> None:
+            self._loop.catchup_limits = cand.catchup_limits
+            self._loop.reconfigure(cand.config)
+
+        self.call_in_loop(apply)
         return SetParametersResult(successful=True)
 
     # -- topics --------------------------------------------------------------------------------
@@ -148,16 +167,13 @@ class GPCNode(Node):
             if not self._loop.has_reference:
                 self._no_reference = f"rejected the trajectory on {REFERENCE_TRAJECTORY_TOPIC}: {exc}"
             return
-        self._loop.set_reference(traj, index)
+        self.call_in_loop(lambda: self._loop.set_reference(traj, index))
         self.get_logger().info(f"reference trajectory received (start {traj.start_time_ns} ns, "
                                f"end {traj.end_time_ns} ns)")
 
     def _on_state(self, msg: JointState) -> None:
-        loop = self._loop
-        if not loop.has_reference:
-            self._unanswered += 1
-            self.get_logger().error(f"{self._no_reference}: joint states are not answered",
-                                    throttle_duration_sec=5.0)
+        if not self._loop.has_reference:
+            self._note_unanswered()
             return
         st = msg.header.stamp
         stamp = st.sec * 1_000_000_000 + st.nanosec
@@ -173,11 +189,47 @@ class GPCNode(Node):
             # applies its command-timeout policy).
             self._rejections.reject("joint_state", str(exc))
             return
-        ans = loop.step(stamp, y, v, effort)
-        if ans.repeat:
+        u = self._step(stamp, y, v, effort)
+        if u is None:
             if self._last_cmd is not None:
                 self._cmd_pub.publish(self._last_cmd)
             return
+        cmd = self._cmd_msg
+        cmd.header.stamp.sec, cmd.header.stamp.nanosec = st.sec, st.nanosec
+        cmd.effort = [u]
+        self._last_cmd = cmd
+        self._cmd_pub.publish(cmd)
+
+    def answer(self, stamp_ns: int, names: Sequence[str], position_rad: Sequence[float],
+               velocity_rad_s: Sequence[float], effort_nm: Sequence[float]) -> float | None:
+        """In-loop step: the command (N m) answering the simulator's state ``stamp_ns``, or ``None``.
+
+        ``None`` when the node has no reference yet (counted as unanswered, as on the topic) or the
+        joint is not in ``names``. A repeated stamp returns the command already computed for it.
+        Called on the loop's thread, which also runs what :attr:`call_in_loop` queued.
+        """
+        loop = self._loop
+        if not loop.has_reference:
+            self._note_unanswered()
+            return None
+        try:
+            i = names.index(self._joint)
+        except ValueError:
+            self._rejections.reject("joint_state", f"state lacks joint {self._joint!r}")
+            return None
+        u = self._step(stamp_ns, float(position_rad[i]), float(velocity_rad_s[i]), float(effort_nm[i]))
+        return self._last_u if u is None else u
+
+    def _note_unanswered(self) -> None:
+        self._unanswered += 1
+        self.get_logger().error(f"{self._no_reference}: joint states are not answered", throttle_duration_sec=5.0)
+
+    def _step(self, stamp: int, y: float, v: float | None, effort: float | None) -> float | None:
+        """Step the core for one state and publish its status; ``None`` for a repeated stamp."""
+        loop = self._loop
+        ans = loop.step(stamp, y, v, effort)
+        if ans.repeat:
+            return None
         if ans.reset is not None:
             self.get_logger().warning(ans.reset)
         if ans.catch_up is not None:
@@ -187,17 +239,14 @@ class GPCNode(Node):
         res = ans.result
         assert res is not None
         u = ans.u_nm
-        cmd = self._cmd_msg
-        cmd.header.stamp.sec, cmd.header.stamp.nanosec = st.sec, st.nanosec
-        cmd.effort = [u]
-        self._last_cmd = cmd
-        self._cmd_pub.publish(cmd)
+        self._last_u = u
         self._last_solve_us = res.solve_time_us
         self._last_iterations = res.iterations
         cfg = loop.config
         self._status_pub.publish(self._status.encode(
             stamp, cfg.mode, res.J, res.iterations, res.converged, res.solve_time_us, u, res.du_nm,
             ans.reference_rad, ans.error_rad, res.trace_P, res.fallback, res.theta.tolist()))
+        return u
 
     def _on_diagnostics(self) -> None:
         loop = self._loop
@@ -221,6 +270,10 @@ class GPCNode(Node):
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
         self._diag_pub.publish(arr)
+
+
+def _call_now(fn: Callable[[], None]) -> None:
+    fn()
 
 
 def main(args: list[str] | None = None) -> None:

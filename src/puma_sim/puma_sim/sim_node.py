@@ -1,7 +1,8 @@
 """The ``puma_sim`` node: wires parameters, topics, timers and a service to the simulator core.
 
 Publishes ``/joint_states`` (measured position and velocity; effort = torque applied in the step that
-led to this state; ``header.stamp`` = ``k * dt`` of state k), ``/clock`` (every state), ``/flange_pose``
+led to this state; ``header.stamp`` = ``k * dt`` of state k), ``/clock`` (every ``clock_every`` states,
+and the last one), ``/flange_pose``
 (every ``flange_pose_every`` states), ``/sim/true_joint_states`` (only with the measurement model on) and
 ``/diagnostics`` (1 Hz, plus one message at each timeout start and end), and once, latched, the URDF of
 the arm it runs on ``/robot_description`` (std_msgs/String; the ``robot_description`` parameter's text,
@@ -27,13 +28,25 @@ and ``done`` is set about 0.25 s later so that the last messages reach their sub
 
 A reset (``/puma_sim/reset``) puts the arm back at ``initial_positions`` at rest; simulation time keeps
 running, the pending state is re-published with the reset content and answers must come again.
+
+In-loop (``PumaSimNode(in_loop=True)``, the composed layout, as ``ros2_control``'s controller manager
+runs its controllers' ``update`` in its own loop): controllers in the same process are attached with
+:meth:`PumaSimNode.attach_in_loop` and :meth:`PumaSimNode.run_loop` runs the whole experiment on the
+calling thread. After each state is published, every attached controller's ``answer`` is called with
+it, their commands go to the stepper as a received command would, and they are published as one
+``/effort_commands`` message (all in-loop joints, stamped with the state's stamp) for the recorder and
+other observers. The node then subscribes to no ``/effort_commands``. In realtime the loop sleeps until
+each step's deadline. Changes that other threads make (parameters, a trajectory, a reset) are queued
+with :meth:`PumaSimNode.call_in_loop` and applied between steps.
 """
 from __future__ import annotations
 
 import math
+import queue
 import sys
+import threading
 import time
-from typing import Any
+from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -67,6 +80,26 @@ FINISH_LINGER_S = 0.25
 MAX_FREE_RUN_STEPS_PER_TICK = 200
 MAX_CATCH_UP_STEPS_PER_TICK = 200
 SATURATION_WARN_PERIOD_S = 2.0
+RESET_WAIT_S = 1.0
+"""Wall time the reset service waits for the in-loop thread to take the reset."""
+IN_LOOP_WAIT_S = 0.0005
+"""In-loop lockstep: the loop's sleep while an attached controller has not answered."""
+
+
+class InLoopController(Protocol):
+    """What :meth:`PumaSimNode.attach_in_loop` steps: one joint's controller (``GPCNode(in_loop=True)``)."""
+
+    @property
+    def joint(self) -> str: ...
+
+    def answer(self, stamp_ns: int, names: Sequence[str], position_rad: Sequence[float],
+               velocity_rad_s: Sequence[float], effort_nm: Sequence[float]) -> float | None: ...
+
+
+class StateObserver(Protocol):
+    """What takes each state in the loop besides the controllers (``StatePublisherNode(in_loop=True)``)."""
+
+    def observe_state(self, stamp_ns: int, names: Sequence[str], position_rad: Sequence[float]) -> None: ...
 
 
 def classify_message_error(text: str) -> str:
@@ -83,8 +116,12 @@ def classify_message_error(text: str) -> str:
 class PumaSimNode(Node):
     """Arm simulator node (see the module docstring); ``kwargs`` go to :class:`rclpy.node.Node`."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, *, in_loop: bool = False, **kwargs: Any) -> None:
         super().__init__("puma_sim", **kwargs)
+        self.in_loop = bool(in_loop)
+        self._in_loop: list[InLoopController] = []
+        self._observers: list[StateObserver] = []
+        self._calls: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
         self.done = False
         self.exit_code = EXIT_OK
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -107,7 +144,11 @@ class PumaSimNode(Node):
         self._pose_pub = self.create_publisher(PoseStamped, FLANGE_POSE_TOPIC, STATE_QOS)
         self._true_pub = self.create_publisher(JointState, TRUE_JOINT_STATES_TOPIC, STATE_QOS) if self.measurement_on else None
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS)
-        self.create_subscription(JointState, EFFORT_COMMANDS_TOPIC, self._on_command, COMMAND_QOS)
+        if self.in_loop:
+            self._cmd_pub = self.create_publisher(JointState, EFFORT_COMMANDS_TOPIC, COMMAND_QOS)
+            self._cmd_msg = JointState()
+        else:
+            self.create_subscription(JointState, EFFORT_COMMANDS_TOPIC, self._on_command, COMMAND_QOS)
         self.create_service(Trigger, SIM_RESET_SERVICE, self._on_reset)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -117,9 +158,11 @@ class PumaSimNode(Node):
         self._true_msg.name = list(self.robot.joint_names)
         self._clock_msg = ClockMsg()
 
-        self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog, clock=self._steady)
-        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
         self._rt_timer = None
+        if not self.in_loop:
+            # In-loop, run_loop does the watchdog's and the diagnostics timer's work on its own thread.
+            self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog, clock=self._steady)
+            self._diag_timer = self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
         self.get_logger().info(
             f"puma_sim ready: {self.stepping}, dt={self.sim.dt_s:g} s, {self.stepper.total_steps} steps, "
             f"{self.robot.name} from {'robot_description' if self.robot.urdf else 'model_file'}, "
@@ -179,6 +222,10 @@ class PumaSimNode(Node):
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         # Types and ranges are enforced by the descriptors (puma_sim.parameters) before this runs.
+        self.call_in_loop(lambda: self._apply_parameters(params))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params: list[Parameter]) -> None:
         for p in params:
             if p.name == "command_timeout":
                 self.stepper.command_timeout_s = float(p.value)
@@ -190,7 +237,6 @@ class PumaSimNode(Node):
                 self.flange_pose_every = int(p.value)
             elif p.name == "clock_every":
                 self.clock_every = int(p.value)
-        return SetParametersResult(successful=True)
 
     # ---------------------------------------------------------------------------------------------- publishing
     def _now_s(self) -> float:
@@ -217,8 +263,40 @@ class PumaSimNode(Node):
         every = self.flange_pose_every
         if every > 0 and sim.step_index % every == 0:
             self._publish_pose(sec, nsec)
-        self._last_publish_s = self._now_s()
-        self.stepper.state_published(self._last_publish_s)
+        self._last_publish_s = now = self._now_s()
+        self.stepper.state_published(now)
+        if self._in_loop or self._observers:
+            self._answer_in_loop(t_ns, msg.name, msg.position, msg.velocity, effort)
+
+    def _answer_in_loop(self, stamp_ns: int, names: Sequence[str], q: Sequence[float], qd: Sequence[float],
+                        effort: Sequence[float]) -> None:
+        for obs in self._observers:
+            obs.observe_state(stamp_ns, names, q)
+        cmd_names: list[str] = []
+        cmd_effort: list[float] = []
+        for ctrl in self._in_loop:
+            try:
+                u = ctrl.answer(stamp_ns, names, q, qd, effort)
+            except Exception as exc:  # noqa: BLE001 - one controller's fault must not stop the loop
+                self.rejections.reject("controller_error", f"{ctrl.joint}: {type(exc).__name__}: {exc}")
+                continue
+            if u is None:
+                continue
+            if not math.isfinite(u):
+                self.rejections.reject("non_finite", f"{ctrl.joint}: command {u!r} is not finite")
+                continue
+            cmd_names.append(ctrl.joint)
+            cmd_effort.append(u)
+        if not cmd_names:
+            return
+        cmd = self._cmd_msg
+        cmd.header.stamp.sec, cmd.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        cmd.name, cmd.effort = cmd_names, cmd_effort
+        self._cmd_pub.publish(cmd)
+        res = self.stepper.offer(cmd_names, cmd_effort, stamp_ns, self._now_s())
+        if res.kind is not None:
+            self.rejections.reject(res.kind, res.detail)
+        self._report_events(res.events)
 
     def _publish_pose(self, sec: int, nsec: int) -> None:
         import pinocchio as pin
@@ -380,7 +458,7 @@ class PumaSimNode(Node):
             return
         self.stepper.begin(now)
         self._publish_state()
-        if self.stepping == "realtime":
+        if self.stepping == "realtime" and not self.in_loop:
             self._rt_timer = self.create_timer(self.sim.dt_s, self._on_realtime_tick, clock=self._steady)
 
     def _on_realtime_tick(self) -> None:
@@ -394,15 +472,84 @@ class PumaSimNode(Node):
                 return
 
     def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        self.sim.reset()
-        now = self._now_s()
-        if self.stepper.started:
-            self.stepper.reset(now)
-            self._publish_state()
-        response.success = True
-        response.message = f"reset to the initial state at step {self.sim.step_index} (t={self.sim.t_ns} ns)"
+        done = threading.Event()
+
+        def reset() -> None:
+            self.sim.reset()
+            now = self._now_s()
+            if self.stepper.started:
+                self.stepper.reset(now)
+                self._publish_state()
+            response.message = f"reset to the initial state at step {self.sim.step_index} (t={self.sim.t_ns} ns)"
+            done.set()
+
+        self.call_in_loop(reset)
+        response.success = done.wait(RESET_WAIT_S)
+        if not response.success:
+            response.message = f"the loop did not take the reset within {RESET_WAIT_S:g} s"
         self.get_logger().info(response.message)
         return response
+
+    # ---------------------------------------------------------------------------------------------- in-loop
+    def attach_in_loop(self, controllers: Sequence[InLoopController], observers: Sequence[StateObserver] = ()) -> None:
+        """Step ``controllers`` (and hand each state to ``observers``) in this node's loop; before :meth:`run_loop`."""
+        if not self.in_loop:
+            raise RuntimeError("attach_in_loop needs PumaSimNode(in_loop=True)")
+        if self.stepper.started:
+            raise RuntimeError("attach_in_loop after the start")
+        joints = [c.joint for c in controllers]
+        unknown = [j for j in joints if j not in JOINT_NAMES]
+        if unknown or len(set(joints)) != len(joints):
+            raise ValueError(f"in-loop controllers {joints} must be distinct joints among {list(JOINT_NAMES)}")
+        self._in_loop = list(controllers)
+        self._observers = list(observers)
+
+    def call_in_loop(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` on the loop's thread between two steps (in-loop), or at once (topics)."""
+        if self.in_loop:
+            self._calls.put(fn)
+        else:
+            fn()
+
+    def _drain_calls(self) -> None:
+        calls = self._calls
+        while not calls.empty():
+            calls.get_nowait()()
+
+    def run_loop(self, should_stop: Callable[[], bool] = lambda: False) -> None:
+        """In-loop: run the experiment on the calling thread until :attr:`done` or ``should_stop()``.
+
+        Does what the watchdog and the realtime timer do with topics: the start gate, stepping
+        (lockstep: as soon as every in-loop joint has answered; realtime: at each step's deadline),
+        command timeouts, republishing, diagnostics every second, and the linger before ``done``.
+        """
+        if not self.in_loop:
+            raise RuntimeError("run_loop needs PumaSimNode(in_loop=True)")
+        st = self.stepper
+        dt = self.sim.dt_s
+        next_diag_s = self._now_s() + 1.0
+        while not self.done and not should_stop():
+            self._drain_calls()
+            now = self._now_s()
+            if now >= next_diag_s:
+                next_diag_s = now + 1.0
+                self._publish_diagnostics()
+            if self._finished_at is not None or not st.started:
+                self._on_watchdog()
+                time.sleep(WATCHDOG_PERIOD_S)
+                continue
+            if not st.lockstep:
+                self._on_realtime_tick()
+                if self._finished_at is None:
+                    wait = st.started_at_s + (st.step_index + 1) * dt - self._now_s()
+                    if wait > 0.0:
+                        time.sleep(wait)
+                continue
+            if st.ready():
+                self._step_and_publish(now)
+                continue
+            self._on_watchdog()
+            time.sleep(IN_LOOP_WAIT_S)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -18,13 +18,16 @@ publisher, so a late subscriber (Foxglove, the recorder) never sees two descript
 - the fixed ``flange`` joint is sent on ``/tf`` with every message too (robot_state_publisher would
   put it on ``/tf_static``), so each /tf message holds the whole chain ``base_link`` … ``flange``;
 - a state missing a joint of the description is counted and logged (throttled), never published;
+- in-loop (``StatePublisherNode(in_loop=True)``, the composed layout) it subscribes to no
+  ``/joint_states``: the simulator's loop in the same process hands it each state
+  (:meth:`StatePublisherNode.observe_state`), with the same interval rule;
 - ``/diagnostics`` at 1 Hz: states received, /tf messages sent, states rejected.
 """
 from __future__ import annotations
 
 import struct
 import sys
-from typing import Any
+from typing import Any, Callable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TransformStamped
@@ -67,8 +70,11 @@ def header_stamp_ns(cdr: bytes) -> int:
 class StatePublisherNode(Node):
     """Publish the arm's /tf from /joint_states and the URDF (the simulator's /robot_description, or a parameter)."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, *, in_loop: bool = False, **kwargs: Any) -> None:
         super().__init__(PARAMETERS.label.lstrip("/"), **kwargs)
+        self.in_loop = bool(in_loop)
+        self.call_in_loop: Callable[[Callable[[], None]], None] = _call_now
+        """Where a new description is applied: at once, or between the in-loop simulator's steps."""
         declare_parameters(self, PARAMETERS)
         check_overrides(self)
         if TFMessage is None:
@@ -94,7 +100,8 @@ class StatePublisherNode(Node):
         if self.from_topic:
             self.create_subscription(String, ROBOT_DESCRIPTION_TOPIC, self._on_description, LATCHED_QOS)
             self.get_logger().info(f"waiting for the URDF on {ROBOT_DESCRIPTION_TOPIC}")
-        self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_state, JOINT_STATES_QOS, raw=True)
+        if not self.in_loop:
+            self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_state, JOINT_STATES_QOS, raw=True)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         if self.tree is not None:
             self._log_tree("robot_description parameter")
@@ -115,6 +122,9 @@ class StatePublisherNode(Node):
             f"at {1e9 / self.period_ns:g} Hz of state time")
 
     def _on_description(self, msg: String) -> None:
+        self.call_in_loop(lambda: self._take_description(msg))
+
+    def _take_description(self, msg: String) -> None:
         if msg.data == self.urdf:
             return
         try:
@@ -138,13 +148,28 @@ class StatePublisherNode(Node):
         if bucket == self._last_bucket:
             return
         msg = deserialize_message(cdr, JointState)
-        q = self.tree.positions_from_names(msg.name, msg.position)
+        self._send(stamp_ns, bucket, msg.name, msg.position)
+
+    def observe_state(self, stamp_ns: int, names: Sequence[str], position_rad: Sequence[float]) -> None:
+        """In-loop: take the state ``stamp_ns`` directly (what ``/joint_states`` carries)."""
+        self.received += 1
+        if self.tree is None:
+            return
+        bucket = stamp_ns // self.period_ns
+        if bucket != self._last_bucket:
+            self._send(stamp_ns, bucket, names, position_rad)
+
+    def _send(self, stamp_ns: int, bucket: int, names: Sequence[str], position_rad: Sequence[float]) -> None:
+        tree = self.tree
+        assert tree is not None
+        q = tree.positions_from_names(names, position_rad)
         if q is None:
-            self.rejections.reject("incomplete", f"state at {stamp_ns} ns lacks a finite position of one of {list(self.tree.movable)}")
+            self.rejections.reject("incomplete", f"state at {stamp_ns} ns lacks a finite position of one of {list(tree.movable)}")
             return
         self._last_bucket = bucket
-        for ts, t in zip(self._msg.transforms, self.tree.transforms(q)):
-            ts.header.stamp = msg.header.stamp
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        for ts, t in zip(self._msg.transforms, tree.transforms(q)):
+            ts.header.stamp.sec, ts.header.stamp.nanosec = sec, nanosec
             tr, rot = ts.transform.translation, ts.transform.rotation
             tr.x, tr.y, tr.z = float(t.translation[0]), float(t.translation[1]), float(t.translation[2])
             rot.x, rot.y, rot.z, rot.w = (float(v) for v in t.rotation)
@@ -162,6 +187,10 @@ class StatePublisherNode(Node):
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(arr)
+
+
+def _call_now(fn: Callable[[], None]) -> None:
+    fn()
 
 
 def main(args: list[str] | None = None) -> int:
