@@ -95,8 +95,9 @@ def test_an_overrun_is_counted_and_the_loop_catches_up(dyn) -> None:
     for _ in range(due):
         st.advance(now)
     # Lateness of steps 1..4: 3.5, 2.5, 1.5, 0.5 dt -> three overruns; steps 2..4 ran without answers.
+    # Step 1 had its answer but ran 3.5 dt late: a miss too (the loop missed the rate).
     assert st.overruns == 3
-    assert st.deadline_misses == 3
+    assert st.deadline_misses == 4
     assert st.counts()["late"] == {j: 3 for j in JOINT_NAMES}
     assert st.late_commands == 18
     assert st.step_index == 5 and st.realtime_steps_due(now) == 0

@@ -14,7 +14,8 @@ Realtime
     At each step, per controlled joint, a command that answers an older state than the one being left
     is *late* (the held command is applied again) and a joint with no command yet is *missing*; a step
     whose command set is incomplete is a *deadline miss*. A step executed more than one ``dt`` after
-    its deadline is an *overrun*; the loop then catches up (the steps owed are taken at once), so that
+    its deadline is an *overrun*, and a deadline miss too (the loop itself missed the rate, whatever
+    the commands did); the loop then catches up (the steps owed are taken at once), so that
     simulated time keeps tracking wall time instead of stretching.
 
 Latency (both modes)
@@ -400,9 +401,10 @@ class SimStepper:
         if not self.lockstep:
             stamp = self.sim.t_ns
             dt = self.sim.dt_s
-            if now_s - (self.started_at_s + (self.sim.step_index + 1) * dt) > dt + 1e-9:
+            overrun = now_s - (self.started_at_s + (self.sim.step_index + 1) * dt) > dt + 1e-9
+            if overrun:
                 self.overruns += 1
-            complete = True
+            complete = not overrun
             for i in self._ctrl_idx:
                 js = self.joints[i]
                 if not js.has_command:
