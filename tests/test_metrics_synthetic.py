@@ -108,6 +108,58 @@ def test_solver_statistics_without_status(run: RunData) -> None:
     assert s["overall"]["solve_time_total_ms"] == 0.0
 
 
+def _aggregated(block: dict[str, np.ndarray], every: int) -> dict[str, np.ndarray]:
+    """The rows a controller publishing one status per ``every`` steps would give for ``block``."""
+    m = block["t_s"].size
+    ends = list(range(every - 1, m, every)) + ([m - 1] if m % every else [])
+    out = {f: np.asarray(block[f])[ends] for f in (*STATUS_FIELDS, "t_s")}
+    groups = [slice(0 if i == 0 else ends[i - 1] + 1, e + 1) for i, e in enumerate(ends)]
+    st, it = block["solve_time_us"], block["iterations"]
+    out.update(steps=np.array([g.stop - g.start for g in groups], float),
+               solve_time_us_sum=np.array([st[g].sum() for g in groups]),
+               solve_time_us_max=np.array([st[g].max() for g in groups]),
+               iterations_sum=np.array([it[g].sum() for g in groups]),
+               iterations_max=np.array([it[g].max() for g in groups]),
+               not_converged=np.array([(1 - block["converged"][g]).sum() for g in groups]),
+               fallbacks=np.array([block["fallback"][g].sum() for g in groups]))
+    return out
+
+
+@pytest.mark.parametrize("every", [1, 3, 10])
+def test_solver_statistics_from_aggregated_status_are_exact(run: RunData, every: int) -> None:
+    rng = np.random.default_rng(every)
+    m = 95
+    run.status = {"joint1": _status(rng.integers(0, 20, m), rng.random(m) > 0.3, rng.random(m) > 0.8,
+                                    rng.uniform(10, 900, m)),
+                  "joint2": _status(rng.integers(0, 20, m), rng.random(m) > 0.3, rng.random(m) > 0.8,
+                                    rng.uniform(10, 900, m))}
+    per_step = solver_statistics(run)
+    total = processing_time_ms(run)
+    run.status = {j: _aggregated(b, every) for j, b in run.status.items()}
+    run.validate()
+    agg = solver_statistics(run)
+    for key in ("joint1", "joint2", "overall"):
+        for name in ("iterations_max", "fallback_count", "status_count", "solve_time_max_us"):
+            assert agg[key][name] == per_step[key][name], (key, name)
+        for name in ("iterations_mean", "converged_pct", "solve_time_mean_us", "solve_time_total_ms"):
+            np.testing.assert_allclose(agg[key][name], per_step[key][name], rtol=1e-13, err_msg=f"{key} {name}")
+        for p in (50, 90, 99):
+            name = f"solve_time_p{p}_us"
+            if every == 1:
+                assert agg[key][name] == per_step[key][name]
+            else:
+                assert math.isnan(agg[key][name])
+    np.testing.assert_allclose(processing_time_ms(run), total, rtol=1e-13)
+
+
+def test_aggregate_fields_all_or_none(run: RunData) -> None:
+    block = _aggregated(run.status["joint1"], 2)
+    del block["fallbacks"]
+    run.status = {"joint1": block}
+    with pytest.raises(RunDataError, match=r"status of joint1 lacks fields \['fallbacks'\]"):
+        run.validate()
+
+
 def test_end_effector(run: RunData) -> None:
     ee = end_effector_errors(run, linear_fk)
     assert ee["ee_final_error_mm"] == pytest.approx(1000 * math.sqrt(0.0125))

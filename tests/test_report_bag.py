@@ -27,7 +27,7 @@ from gpc_msgs_py.contract import (
 )
 from gpc_msgs_py.executables import resolve_executable
 from gpc_msgs_py.messages import make_effort_command, make_joint_state
-from gpc_msgs_py.status import ControllerStatus, encode_status
+from gpc_msgs_py.status import ControllerStatus, StatusAggregator, decode_status, encode_status
 from gpc_msgs_py.trajectory import ReferenceTrajectory
 
 N = 60
@@ -62,7 +62,8 @@ def expected_arrays() -> dict[str, np.ndarray]:
     return {"t_ns": t_ns, "q": q, "qd": qd, "cmd": cmd, "applied": applied}
 
 
-def write_bag(path: Path, mode: str = "nr") -> Path:
+def write_bag(path: Path, mode: str = "nr", status_every: int | None = None) -> Path:
+    """The synthetic run's bag; ``status_every`` set: the status aggregated as StatusAggregator(status_every) sends it."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -70,6 +71,7 @@ def write_bag(path: Path, mode: str = "nr") -> Path:
     ex = expected_arrays()
     msgs: list[tuple[str, int, object]] = []
     first, second = _trajectories()
+    aggregators = {joint: StatusAggregator(status_every) for joint in JOINT_NAMES} if status_every else None
     msgs.append((REFERENCE_TRAJECTORY_TOPIC, T0_NS - 1, first.to_msg()))
     msgs.append((REFERENCE_TRAJECTORY_TOPIC, REPLAN_NS - DT_NS, second.to_msg()))
     for k in range(N):
@@ -88,7 +90,17 @@ def write_bag(path: Path, mode: str = "nr") -> Path:
                 stamp_ns=t, mode=mode, J=0.5 + k, iterations=(k % 3) + 1 if mode == "nr" else 0,
                 converged=k != 5, solve_time_us=100.0 + j, u=float(ex["cmd"][k, j]), du=0.0, reference=0.0,
                 error=0.0, trace_P=1.0, fallback=False, theta=(0.1, 0.2))
-            msgs.append((status_topic(joint), t + 2000, encode_status(st)))
+            if aggregators is None:
+                msgs.append((status_topic(joint), t + 2000, encode_status(st)))
+                continue
+            agg = aggregators[joint]
+            out = agg.add(st.stamp_ns, st.mode, st.J, st.iterations, st.converged, st.solve_time_us, st.u, st.du,
+                          st.reference, st.error, st.trace_P, st.fallback, st.theta)
+            if out is None and k == N - 2:
+                out = agg.flush()
+            if out is not None:
+                # a copy: the aggregator reuses its message
+                msgs.append((status_topic(joint), t + 2000, encode_status(decode_status(out))))
     types = {JOINT_STATES_TOPIC: "sensor_msgs/msg/JointState", TRUE_JOINT_STATES_TOPIC: "sensor_msgs/msg/JointState",
              EFFORT_COMMANDS_TOPIC: "sensor_msgs/msg/JointState",
              REFERENCE_TRAJECTORY_TOPIC: "trajectory_msgs/msg/JointTrajectory"}
@@ -152,6 +164,25 @@ def test_round_trip_status(bag: Path) -> None:
         np.testing.assert_allclose(st["iterations"], np.arange(N - 1) % 3 + 1)
         np.testing.assert_allclose(st["J"], 0.5 + np.arange(N - 1))
         assert st["converged"].sum() == N - 2 and np.all(st["mode"] == 0.0)
+
+
+@pytest.mark.parametrize("every", [1, 10])
+def test_aggregated_status_gives_the_per_step_statistics(bag: Path, tmp_path: Path, every: int) -> None:
+    from gpc_bringup.metrics import processing_time_ms, solver_statistics
+
+    per_step = run_data_from_bag(bag)
+    agg = run_data_from_bag(write_bag(tmp_path / f"run_every{every}", status_every=every))
+    for joint in JOINT_NAMES:
+        st = agg.status[joint]
+        assert st["t_s"].size == -(-(N - 1) // every) and st["steps"].sum() == N - 1
+        assert st["t_s"][-1] == per_step.status[joint]["t_s"][-1]
+    s0, s1 = solver_statistics(per_step), solver_statistics(agg)
+    for key in (*JOINT_NAMES, "overall"):
+        for name in ("iterations_max", "fallback_count", "status_count", "solve_time_max_us"):
+            assert s1[key][name] == s0[key][name], (key, name)
+        for name in ("iterations_mean", "converged_pct", "solve_time_mean_us", "solve_time_total_ms"):
+            np.testing.assert_allclose(s1[key][name], s0[key][name], rtol=1e-13)
+    np.testing.assert_allclose(processing_time_ms(agg), processing_time_ms(per_step), rtol=1e-13)
 
 
 def test_missing_and_corrupt_bags_are_refused(tmp_path: Path) -> None:

@@ -12,6 +12,7 @@ from typing import Any, Callable, Final
 import numpy as np
 
 from gpc_bringup.rundata import RunData
+from gpc_msgs_py.status import AGGREGATE_FIELDS
 
 ForwardKinematics = Callable[[np.ndarray], np.ndarray]
 """Maps joint angles ``q`` (n,) in rad to the flange position (3,) in m, base frame."""
@@ -26,7 +27,8 @@ DEFINITIONS: Final[dict[str, str]] = {
     "ee_final_error_mm": "Table IV: |p(q_final) - p(q_desired)|, p = flange position by forward kinematics, mm.",
     "ee_rms_error_mm": "sqrt(mean over the run of |p(q_k) - p(q_ref_k)|^2), mm.",
     "ee_max_error_mm": "max over the run of |p(q_k) - p(q_ref_k)|, mm.",
-    "processing_time_ms": "Table IV: sum of the status messages' solve_time_us over all joints and steps / 1000, ms.",
+    "processing_time_ms": "Table IV: sum of the controllers' solve_time_us over all joints and steps / 1000, ms "
+                          "(from the status totals solve_time_us_sum where a message covers several steps).",
     "track_rms_motion_rad": "sqrt(mean of (q_ref - q)^2) over samples with t <= move_end_s, rad.",
     "track_max_motion_rad": "max |q_ref - q| over samples with t <= move_end_s, rad.",
     "track_rms_run_rad": "sqrt(mean of (q_ref - q)^2) over the whole run, rad.",
@@ -36,12 +38,15 @@ DEFINITIONS: Final[dict[str, str]] = {
     "effort_max_abs_nm": "max |tau| over the run, N m.",
     "time_at_limit_s": "dt * number of samples with |tau| >= tau_max * (1 - 1e-9), s.",
     "fraction_at_limit": "fraction of samples with |tau| >= tau_max * (1 - 1e-9).",
-    "iterations_mean": "mean of the status 'iterations' over the joint's status messages (0 in RLS mode).",
-    "iterations_max": "max of the status 'iterations'.",
-    "converged_pct": "100 * mean of the status 'converged' flag.",
-    "fallback_count": "number of status messages with 'fallback' = 1.",
-    "solve_time_pXX_us": "XX-th percentile (numpy linear interpolation) of the status 'solve_time_us', us.",
-    "solve_time_max_us": "max of the status 'solve_time_us', us.",
+    "status_count": "number of controller steps the joint's status messages cover (sum of 'steps').",
+    "iterations_mean": "mean of the N-R iterations over the joint's steps: sum of 'iterations_sum' / steps (0 in RLS mode).",
+    "iterations_max": "max of the N-R iterations over the steps (max of 'iterations_max').",
+    "converged_pct": "100 * (1 - sum of 'not_converged' / steps): share of steps that met the stop rule.",
+    "fallback_count": "number of steps that used the fallback law (sum of 'fallbacks').",
+    "solve_time_mean_us": "mean of the step's solve_time_us: sum of 'solve_time_us_sum' / steps, us.",
+    "solve_time_pXX_us": "XX-th percentile (numpy linear interpolation) of the per-step 'solve_time_us', us; "
+                         "null when a status message covers several steps (the totals keep no distribution).",
+    "solve_time_max_us": "max of the step's solve_time_us (max of 'solve_time_us_max'), us.",
     "final_error_true_rad": "desired - last true state (only when the sim's measurement model was on).",
 }
 
@@ -103,54 +108,73 @@ def control_effort(run: RunData) -> dict[str, np.ndarray]:
     }
 
 
-def _solver_stats(it: np.ndarray, conv: np.ndarray, fb: np.ndarray, st_us: np.ndarray) -> dict[str, float]:
-    if it.size == 0:
-        nan = float("nan")
+def status_totals(block: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The totals (:data:`gpc_msgs_py.status.AGGREGATE_FIELDS`) of each status row of ``block``.
+
+    A block without them (one row per step: the offline engine, a controller that publishes every
+    step) gets the totals of one step: ``steps = 1``, ``solve_time_us_sum = solve_time_us_max =
+    solve_time_us``, ``iterations_sum = iterations_max = iterations``, ``not_converged = 1 - converged``,
+    ``fallbacks = fallback``.
+    """
+    if "steps" in block:
+        return {f: np.asarray(block[f], dtype=float) for f in AGGREGATE_FIELDS}
+    st = np.asarray(block["solve_time_us"], dtype=float)
+    it = np.asarray(block["iterations"], dtype=float)
+    return {"steps": np.ones(st.size), "solve_time_us_sum": st, "solve_time_us_max": st, "iterations_sum": it,
+            "iterations_max": it, "not_converged": 1.0 - np.asarray(block["converged"], dtype=float),
+            "fallbacks": np.asarray(block["fallback"], dtype=float)}
+
+
+def _solver_stats(blocks: list[dict[str, np.ndarray]]) -> dict[str, float]:
+    totals = [status_totals(b) for b in blocks]
+    cat = {f: np.concatenate([t[f] for t in totals]) if totals else np.zeros(0) for f in AGGREGATE_FIELDS}
+    steps = float(np.sum(cat["steps"]))
+    nan = float("nan")
+    if steps == 0:
         out = {"iterations_mean": nan, "iterations_max": nan, "converged_pct": nan, "fallback_count": 0.0,
                "status_count": 0.0, "solve_time_max_us": nan, "solve_time_mean_us": nan, "solve_time_total_ms": 0.0}
         out.update({f"solve_time_p{p}_us": nan for p in PERCENTILES})
         return out
+    st_sum = float(np.sum(cat["solve_time_us_sum"]))
     out = {
-        "iterations_mean": float(np.mean(it)),
-        "iterations_max": float(np.max(it)),
-        "converged_pct": float(100.0 * np.mean(conv)),
-        "fallback_count": float(np.sum(fb)),
-        "status_count": float(it.size),
-        "solve_time_mean_us": float(np.mean(st_us)),
-        "solve_time_max_us": float(np.max(st_us)),
-        "solve_time_total_ms": float(np.sum(st_us) / 1000.0),
+        "iterations_mean": float(np.sum(cat["iterations_sum"]) / steps),
+        "iterations_max": float(np.max(cat["iterations_max"])),
+        "converged_pct": float(100.0 * (1.0 - np.sum(cat["not_converged"]) / steps)),
+        "fallback_count": float(np.sum(cat["fallbacks"])),
+        "status_count": steps,
+        "solve_time_mean_us": st_sum / steps,
+        "solve_time_max_us": float(np.max(cat["solve_time_us_max"])),
+        "solve_time_total_ms": st_sum / 1000.0,
     }
-    out.update({f"solve_time_p{p}_us": float(np.percentile(st_us, p)) for p in PERCENTILES})
+    if np.all(cat["steps"] == 1):
+        st_us = np.concatenate([np.asarray(b["solve_time_us"], dtype=float) for b in blocks])
+        out.update({f"solve_time_p{p}_us": float(np.percentile(st_us, p)) for p in PERCENTILES})
+    else:
+        out.update({f"solve_time_p{p}_us": nan for p in PERCENTILES})
     return out
 
 
 def solver_statistics(run: RunData) -> dict[str, dict[str, float]]:
     """N-R iteration and solve-time statistics per joint and pooled over joints (key ``"overall"``).
 
-    Iterations: mean, max; ``converged_pct = 100 * mean(converged)``; fallback count. Solve time:
-    p50/p90/p99 (numpy linear interpolation), mean, max (µs) and total (ms). The pooled row treats
-    all joints' status messages as one sample.
+    Over the controller steps the status covers (:func:`status_totals`), exact whether a status
+    message covers one step or several: iterations mean and max; ``converged_pct`` (share of steps
+    that met the stop rule); fallback count; solve time mean, max (µs) and total (ms). The
+    p50/p90/p99 of the solve time (numpy linear interpolation) need one message per step and are NaN
+    otherwise. The pooled row treats all joints' steps as one sample.
     """
     out: dict[str, dict[str, float]] = {}
-    pooled: dict[str, list[np.ndarray]] = {"iterations": [], "converged": [], "fallback": [], "solve_time_us": []}
+    blocks = [run.status[j] for j in run.joint_names if j in run.status]
     for joint in run.joint_names:
         block = run.status.get(joint)
-        if block is None:
-            arrays = {k: np.zeros(0) for k in pooled}
-        else:
-            arrays = {k: np.asarray(block[k], dtype=float) for k in pooled}
-        for k in pooled:
-            pooled[k].append(arrays[k])
-        out[joint] = _solver_stats(arrays["iterations"], arrays["converged"], arrays["fallback"],
-                                   arrays["solve_time_us"])
-    cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in pooled.items()}
-    out["overall"] = _solver_stats(cat["iterations"], cat["converged"], cat["fallback"], cat["solve_time_us"])
+        out[joint] = _solver_stats([block] if block is not None else [])
+    out["overall"] = _solver_stats(blocks)
     return out
 
 
 def processing_time_ms(run: RunData) -> float:
-    """Table IV processing time: ``sum over joints and status messages of solve_time_us / 1000`` (ms)."""
-    return float(sum(np.sum(b["solve_time_us"]) for b in run.status.values()) / 1000.0)
+    """Table IV processing time: ``sum over joints and steps of solve_time_us / 1000`` (ms), from the status totals."""
+    return float(sum(np.sum(status_totals(b)["solve_time_us_sum"]) for b in run.status.values()) / 1000.0)
 
 
 def flange_positions(q_rad: np.ndarray, fk: ForwardKinematics) -> np.ndarray:

@@ -204,10 +204,11 @@ def _markdown(runs: Sequence[RunData], report: dict[str, Any], figures: dict[str
             m = report[r.label]["overall"] if key == "overall" else report[r.label]["joints"][key]
             rows.append([key, _fmt(m["status_count"], ".0f"), _fmt(m["iterations_mean"], ".3f"),
                          _fmt(m["iterations_max"], ".0f"), _fmt(m["converged_pct"], ".2f"),
-                         _fmt(m["fallback_count"], ".0f"), _fmt(m["solve_time_p50_us"], ".1f"),
+                         _fmt(m["fallback_count"], ".0f"), _fmt(m["solve_time_mean_us"], ".1f"),
+                         _fmt(m["solve_time_p50_us"], ".1f"),
                          _fmt(m["solve_time_p90_us"], ".1f"), _fmt(m["solve_time_p99_us"], ".1f"),
                          _fmt(m["solve_time_max_us"], ".1f"), _fmt(m["solve_time_total_ms"], ".1f")])
-        md += [_table(["joint", "steps", "N-R it. mean", "it. max", "converged %", "fallbacks", "p50 (µs)",
+        md += [_table(["joint", "steps", "N-R it. mean", "it. max", "converged %", "fallbacks", "mean (µs)", "p50 (µs)",
                        "p90 (µs)", "p99 (µs)", "max (µs)", "total (ms)"], rows), ""]
 
     md += ["## Real time and safety (the simulator's counters)", "",

@@ -33,7 +33,7 @@ from gpc_msgs_py.contract import (
     SimDiag,
     status_topic,
 )
-from gpc_msgs_py.status import STATUS_FIELDS
+from gpc_msgs_py.status import AGGREGATE_FIELDS, STATUS_FIELDS
 
 MODES: tuple[str, ...] = ("nr", "rls")
 
@@ -74,6 +74,10 @@ class RunData:
         ``joint -> field -> (M,)`` arrays of the controller status, fields
         :data:`gpc_msgs_py.status.STATUS_FIELDS` plus ``"t_s"`` (the answered state's stamp, s); all
         float, ``mode`` as its code (0 = N-R, 1 = RLS), flags as 0/1. A joint may be absent.
+        Optionally (all or none) the totals :data:`gpc_msgs_py.status.AGGREGATE_FIELDS` of the steps
+        each row covers (a controller that publishes one status per several steps; the per-step
+        fields are then those of the last step covered); without them each row is one step. The bag
+        loader always fills them.
     q_true_rad : numpy.ndarray, shape (N, n), optional
         True state, when the simulator's measurement model was on (the bag loader fills it only when
         ``/sim/true_joint_states`` has a message at every ``/joint_states`` stamp).
@@ -167,6 +171,8 @@ class RunData:
             if joint not in self.joint_names:
                 raise RunDataError(f"run {self.label!r}: status joint {joint!r} not in {list(self.joint_names)}")
             missing = [f for f in (*STATUS_FIELDS, "t_s") if f not in fields]
+            if any(f in fields for f in AGGREGATE_FIELDS):
+                missing += [f for f in AGGREGATE_FIELDS if f not in fields]
             if missing:
                 raise RunDataError(f"run {self.label!r}: status of {joint} lacks fields {missing}")
             lengths = {f: np.asarray(v).shape for f, v in fields.items()}
@@ -347,7 +353,7 @@ def run_data_from_bag(
                 status_rows[status_of[topic]].append((
                     0.0 if st.mode == "nr" else 1.0, st.J, float(st.iterations), float(st.converged),
                     st.solve_time_us, st.u, st.du, st.reference, st.error, st.trace_P, float(st.fallback),
-                    st.stamp_ns * 1e-9,
+                    *st.covered.values(), st.stamp_ns * 1e-9,
                 ))
     if not trajectories:
         raise RunDataError(f"bag {str(path)!r} has no {REFERENCE_TRAJECTORY_TOPIC} message")
@@ -374,8 +380,8 @@ def run_data_from_bag(
     status: dict[str, dict[str, np.ndarray]] = {}
     for joint in joints:
         rows_ = status_rows.get(joint, [])
-        arr = np.asarray(rows_, dtype=float).reshape(len(rows_), len(STATUS_FIELDS) + 1)
-        block = {f: arr[:, i] for i, f in enumerate(STATUS_FIELDS)}
+        arr = np.asarray(rows_, dtype=float).reshape(len(rows_), len(STATUS_FIELDS) + len(AGGREGATE_FIELDS) + 1)
+        block = {f: arr[:, i] for i, f in enumerate((*STATUS_FIELDS, *AGGREGATE_FIELDS))}
         block["t_s"] = arr[:, -1]
         status[joint] = block
     dt_s = float(np.median(np.diff(t_s)))

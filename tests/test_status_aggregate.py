@@ -1,0 +1,108 @@
+"""StatusAggregator: one status message per `every` steps whose totals keep the per-step statistics exact."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gpc_msgs_py.errors import MessageError
+from gpc_msgs_py.messages import make_joint_state
+from gpc_msgs_py.status import (
+    AGGREGATE_FIELDS,
+    STATUS_FIELDS,
+    ControllerStatus,
+    StatusAggregator,
+    StatusEncoder,
+    StatusTotals,
+    decode_status,
+    encode_status,
+)
+
+
+def random_steps(n: int, seed: int = 7) -> list[tuple]:
+    """``n`` StatusEncoder.encode argument tuples with varied iterations, flags and solve times."""
+    rng = np.random.default_rng(seed)
+    steps = []
+    for k in range(n):
+        theta = tuple(rng.normal(size=4).tolist())
+        steps.append((1_000_000 * (k + 1), "nr", float(rng.random()), int(rng.integers(0, 21)),
+                      bool(rng.random() > 0.2), float(rng.uniform(5.0, 900.0)), float(rng.normal()),
+                      float(rng.normal()), float(rng.normal()), float(rng.normal()), float(rng.random()),
+                      bool(rng.random() > 0.9), theta))
+    return steps
+
+
+def test_every_one_is_the_per_step_message_plus_its_totals() -> None:
+    agg, enc = StatusAggregator(1), StatusEncoder()
+    for args in random_steps(30):
+        msg = agg.add(*args)
+        assert msg is not None and agg.pending == 0
+        ref = enc.encode(*args)
+        n = len(STATUS_FIELDS)
+        assert list(msg.name) == [*STATUS_FIELDS, *AGGREGATE_FIELDS, *list(ref.name)[n:]]
+        np.testing.assert_array_equal(msg.position[:n], ref.position[:n])
+        np.testing.assert_array_equal(msg.position[n + len(AGGREGATE_FIELDS):], ref.position[n:])
+        st = decode_status(msg)
+        one = decode_status(ref)
+        assert st.totals == one.covered
+        assert st.totals.steps == 1 and st.totals.solve_time_us_sum == args[5] == st.totals.solve_time_us_max
+        assert st == ControllerStatus(**{**one.__dict__, "totals": one.covered})
+    assert agg.flush() is None
+
+
+@pytest.mark.parametrize("every", [2, 10, 7])
+def test_every_n_aggregates_exactly(every: int) -> None:
+    steps = random_steps(95)
+    agg = StatusAggregator(every)
+    out = []
+    for args in steps:
+        msg = agg.add(*args)
+        if msg is not None:
+            out.append(decode_status(msg))
+    tail = agg.flush()
+    assert tail is not None and agg.flush() is None
+    out.append(decode_status(tail))
+    assert [s.totals.steps for s in out] == [every] * (95 // every) + ([95 % every] if 95 % every else [])
+    start = 0
+    for st in out:
+        chunk = steps[start:start + st.totals.steps]
+        start += st.totals.steps
+        last = chunk[-1]
+        assert st.stamp_ns == last[0] and st.J == last[2] and st.iterations == last[3] and st.u == last[6]
+        assert st.theta == last[12] and st.solve_time_us == last[5] and st.fallback == last[11]
+        assert st.totals.solve_time_us_max == max(c[5] for c in chunk)
+        np.testing.assert_allclose(st.totals.solve_time_us_sum, sum(c[5] for c in chunk), rtol=1e-15)
+        assert st.totals.iterations_sum == sum(c[3] for c in chunk)
+        assert st.totals.iterations_max == max(c[3] for c in chunk)
+        assert st.totals.not_converged == sum(not c[4] for c in chunk)
+        assert st.totals.fallbacks == sum(c[11] for c in chunk)
+    assert start == 95
+    total_steps = sum(s.totals.steps for s in out)
+    np.testing.assert_allclose(sum(s.totals.solve_time_us_sum for s in out) / total_steps,
+                               np.mean([c[5] for c in steps]), rtol=1e-12)
+
+
+def test_round_trip_of_both_layouts_and_old_layout_decodes() -> None:
+    totals = StatusTotals(10, 1234.5, 400.0, 37, 9, 2, 1)
+    st = ControllerStatus(3_000_000, "nr", 1.5, 2, True, 12.0, -3.0, 0.1, 0.2, 1e-4, 5.0, False, (0.5, -1.0), totals)
+    assert decode_status(encode_status(st)) == st
+    old = ControllerStatus(3_000_000, "rls", 1.5, 0, False, 12.0, -3.0, 0.1, 0.2, 1e-4, 5.0, True, (0.5,))
+    msg = encode_status(old)
+    assert list(msg.name) == [*STATUS_FIELDS, "theta.0"]
+    got = decode_status(msg)
+    assert got == old and got.totals is None
+    assert got.covered == StatusTotals(1, 12.0, 12.0, 0, 0, 1, 1)
+
+
+@pytest.mark.parametrize(("every", "match"), [(0, "every=0 must be"), (1.5, "every=1.5"), (True, "every=True")])
+def test_bad_every(every: object, match: str) -> None:
+    with pytest.raises(MessageError, match=match):
+        StatusAggregator(every)  # type: ignore[arg-type]
+
+
+def test_bad_mode_and_bad_steps() -> None:
+    with pytest.raises(MessageError, match="mode 'fast'"):
+        StatusAggregator(3).add(0, "fast", 0, 0, True, 0, 0, 0, 0, 0, 0, False, ())
+    names = [*STATUS_FIELDS, *AGGREGATE_FIELDS]
+    values = [0.0] * len(STATUS_FIELDS) + [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    with pytest.raises(MessageError, match="steps=0.0 must be a whole number >= 1"):
+        decode_status(make_joint_state(names, 0, position=values))
