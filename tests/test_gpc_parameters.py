@@ -8,7 +8,9 @@ import pytest
 
 from gpc_bringup.offline import gpc_config_from_parameters, load_experiment
 from gpc_controller.controller import GPCConfig, GPCConfigError
-from gpc_controller.parameters import CONFIG_FIELDS, LOOP_PARAMETERS, PARAMETERS, config_from_parameters, parameter_default
+from gpc_controller.parameters import (
+    CONFIG_FIELDS, LOOP_PARAMETERS, NODE_PARAMETERS, PARAMETERS, config_from_parameters, parameter_default,
+)
 from gpc_msgs_py.params import ParamTable
 
 PAPER_YAML = Path(__file__).resolve().parents[1] / "src" / "gpc_bringup" / "config" / "paper.yaml"
@@ -17,7 +19,7 @@ PAPER_YAML = Path(__file__).resolve().parents[1] / "src" / "gpc_bringup" / "conf
 def test_every_config_field_has_one_parameter_and_defaults_round_trip() -> None:
     assert isinstance(PARAMETERS, ParamTable) and PARAMETERS.label == "/gpc/*"
     assert sorted(CONFIG_FIELDS.values()) == sorted(f.name for f in dataclasses.fields(GPCConfig))
-    assert set(PARAMETERS) == set(CONFIG_FIELDS) | set(LOOP_PARAMETERS) | {"joint", "model_file"}
+    assert set(PARAMETERS) == set(CONFIG_FIELDS) | set(LOOP_PARAMETERS) | set(NODE_PARAMETERS)
     assert parameter_default("model.t") == [0.0]  # typed: an empty ROS list has no type
     assert config_from_parameters(PARAMETERS.defaults()) == GPCConfig()
 

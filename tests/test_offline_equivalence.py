@@ -1,11 +1,12 @@
 """A lockstep ROS run and an offline run of the same parameter file give the same trajectories.
 
-The live stack (nine node processes, Fast DDS, the recorder) runs both modes for the paper's whole
-10 s experiment (the move and the settling); the offline engine then runs the exact parameter file
-each live run used (``<out>/<mode>/params.yaml``). Lockstep makes the live run deterministic, every
-value crosses the wire as a float64 and both engines step the same cores in the same order, so the
-states, the applied torques and the controllers' commands must be bitwise the same (``-s`` prints
-the largest differences: 0 in every run so far).
+The live stack runs both modes for the paper's whole 10 s experiment (the move and the settling), in
+both layouts: nine node processes over Fast DDS, and composed (the controllers in the simulator's
+loop); the recorder records each. The offline engine then runs the exact parameter file each live
+run used (``<out>/<mode>/params.yaml``). Lockstep makes the live run deterministic, every value
+crosses the wire as a float64 and all engines step the same cores in the same order, so the states,
+the applied torques and the controllers' commands must be bitwise the same (``-s`` prints the
+largest differences: 0 in every run so far).
 """
 from __future__ import annotations
 
@@ -24,11 +25,12 @@ pytestmark = pytest.mark.ros
 DURATION_S = 10.0
 
 
-@pytest.fixture(scope="module")
-def live_runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("equivalence") / "exp"
+@pytest.fixture(scope="module", params=["processes", "composed"])
+def live_runs(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp(f"equivalence_{request.param}") / "exp"
     exe = resolve_executable("gpc_bringup", "gpc_experiment")
-    proc = subprocess.run([str(exe), "--mode", "both", "--duration", str(DURATION_S), "--out", str(out)],
+    layout = ["--composed"] if request.param == "composed" else []
+    proc = subprocess.run([str(exe), "--mode", "both", "--duration", str(DURATION_S), "--out", str(out), *layout],
                           capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
     return out

@@ -22,6 +22,7 @@ other core (the launcher starts it first; ``--no-recorder`` starts without waiti
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import signal
 import sys
@@ -67,6 +68,29 @@ from gpc_bringup.topology import NODE_CLASSES  # noqa: E402
 
 SWITCH_INTERVAL_S = 0.0002
 """sys.setswitchinterval of the composed process: the longest the control loop waits for the GIL."""
+
+
+ACK_TIMEOUT_S = 8.0
+"""How long the composed process waits, after the run, for its subscribers (the recorder) to acknowledge
+every message still in its publishers' reliable histories (within the launcher's 10 s grace)."""
+
+
+def wait_for_acks(nodes: Sequence[Any], timeout_s: float) -> list[str]:
+    """Wait until every subscriber has acknowledged what ``nodes`` published; return the topics still unacknowledged.
+
+    A reliable message that a lagging subscriber has not received yet is lost when its publisher's
+    process exits: the recorder of another process would miss the run's last states.
+    """
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout_s
+    late: list[str] = []
+    for node in nodes:
+        for pub in node.publishers:
+            left = max(0.0, deadline - time.monotonic())
+            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                late.append(pub.topic_name)
+    return late
 
 
 class StackStartError(RuntimeError):
@@ -256,6 +280,9 @@ def run_composed(params_file: Path, *, gate_from_graph: bool = True, start_timeo
 
         # A thread waiting for the GIL gets it after at most this long (default 5 ms: five steps at 1 kHz).
         sys.setswitchinterval(SWITCH_INTERVAL_S)
+        # What start-up built lives for the whole run: out of the collector's sight, a full collection
+        # during the run scans only what the run allocates (milliseconds otherwise, a missed step at 1 kHz).
+        gc.freeze()
         loop_thread = threading.Thread(target=loop, name="control_loop", daemon=True)
         t0 = time.monotonic()
         loop_thread.start()
@@ -274,6 +301,10 @@ def run_composed(params_file: Path, *, gate_from_graph: bool = True, start_timeo
             # The simulator's own verdict (EXIT_RUN_INVALID for a run it marked invalid) is the process's.
             code = int(sim.exit_code or EXIT_OK)
         print(f"[composed] spun {time.monotonic() - t0:.2f} s wall, sim done={sim.done}", flush=True)
+        unacked = wait_for_acks(nodes, ACK_TIMEOUT_S)
+        if unacked:
+            print(f"[composed] not acknowledged within {ACK_TIMEOUT_S:g} s by every subscriber: {unacked}",
+                  file=sys.stderr, flush=True)
     except StackStartError as exc:
         print(f"[composed] {exc}", file=sys.stderr, flush=True)
         code = EXIT_RUN_FAILED

@@ -42,6 +42,7 @@ from typing import Any, Callable, Sequence
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -58,8 +59,12 @@ from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.messages import make_effort_command, parse_joint_state
 from gpc_msgs_py.node_runtime import ConfigError, Rejections, check_overrides, declare_parameters, run_node
 from gpc_msgs_py.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS, STATUS_QOS
-from gpc_msgs_py.status import StatusEncoder
+from gpc_msgs_py.status import StatusAggregator
 from gpc_msgs_py.trajectory import ReferenceTrajectory, TrajectoryError
+
+
+CLOSE_ACK_TIMEOUT_S = 1.0
+"""How long :meth:`GPCNode.close` waits for the subscribers (the recorder) to take the last status."""
 
 
 class GPCNode(Node):
@@ -102,9 +107,9 @@ class GPCNode(Node):
         self._last_solve_us = 0.0
         self._last_iterations = 0
         self._names = [self._joint]
-        # Reused every step (building messages costs more than the solve); see StatusEncoder.
+        # Reused every step (building messages costs more than the solve); see StatusAggregator.
         self._cmd_msg = make_effort_command(self._names, [cfg.u_init], 0)
-        self._status = StatusEncoder()
+        self._status = StatusAggregator(int(self.get_parameter("status_every").value))
 
         self._cmd_pub = None if self.in_loop else self.create_publisher(JointState, EFFORT_COMMANDS_TOPIC, COMMAND_QOS)
         self._status_pub = self.create_publisher(JointState, status_topic(self._joint), STATUS_QOS)
@@ -150,9 +155,14 @@ class GPCNode(Node):
             cand = joint_loop_from_parameters(self._values(overrides), robot=self._limits, node=self._fqn)
         except (GPCConfigError, TypeError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
+        every = overrides.get("status_every")
+
         def apply() -> None:
             self._loop.catchup_limits = cand.catchup_limits
             self._loop.reconfigure(cand.config)
+            if every is not None and every != self._status.every:
+                self._publish_pending_status()
+                self._status = StatusAggregator(int(every))
 
         self.call_in_loop(apply)
         return SetParametersResult(successful=True)
@@ -243,10 +253,21 @@ class GPCNode(Node):
         self._last_solve_us = res.solve_time_us
         self._last_iterations = res.iterations
         cfg = loop.config
-        self._status_pub.publish(self._status.encode(
-            stamp, cfg.mode, res.J, res.iterations, res.converged, res.solve_time_us, u, res.du_nm,
-            ans.reference_rad, ans.error_rad, res.trace_P, res.fallback, res.theta.tolist()))
+        status = self._status.add(stamp, cfg.mode, res.J, res.iterations, res.converged, res.solve_time_us, u,
+                                  res.du_nm, ans.reference_rad, ans.error_rad, res.trace_P, res.fallback, res.theta)
+        if status is not None:
+            self._status_pub.publish(status)
         return u
+
+    def _publish_pending_status(self) -> None:
+        status = self._status.flush()
+        if status is not None:
+            self._status_pub.publish(status)
+
+    def close(self) -> None:
+        """Publish the status of the steps not yet reported (``status_every`` > 1) and wait for it to be taken."""
+        self._publish_pending_status()
+        self._status_pub.wait_for_all_acked(Duration(seconds=CLOSE_ACK_TIMEOUT_S))
 
     def _on_diagnostics(self) -> None:
         loop = self._loop

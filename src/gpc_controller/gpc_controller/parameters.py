@@ -76,6 +76,9 @@ PARAMETERS = ParamTable("/gpc/*", [
               float_range=(1e-6, 1e4)),
     ParamSpec("catchup.threshold", _CATCHUP.threshold_rad, "catch-up: a (re)start closer than this to the reference (rad) joins it "
               "directly", float_range=(0.0, 10.0)),
+    ParamSpec("status_every", 1, "publish /gpc/<joint>/status once per this many steps, with the totals of the steps "
+              "it covers (solve time sum and max, iterations sum and max, non-converged and fallback counts); the "
+              "per-step fields are the last step's", int_range=(1, 1_000_000)),
     _gpc("mode", "nr (Newton-Raphson, eqs. 20-25) or rls (RLS + analytic law, eqs. 10-19)", choices=tuple(MODES)),
     _gpc("N1", "minimum costing horizon of eq. (4), samples", int_range=(1, MAX_HORIZON)),
     _gpc("N2", f"maximum costing horizon of eq. (4), samples, in [N1, {MAX_HORIZON}]"),
@@ -113,6 +116,8 @@ parameters (``N1 <= N2``, ``Nu <= N2``, ``lambda``'s length, ``u_min < u_max``) 
 assert set(CONFIG_FIELDS) <= set(PARAMETERS)
 LOOP_PARAMETERS = ("dt", "reset_jump", "catchup.velocity", "catchup.acceleration", "catchup.threshold")
 """The parameters of the per-state core (:class:`~gpc_controller.joint_loop.JointLoop`) that are not GPCConfig fields."""
+NODE_PARAMETERS = ("joint", "model_file", "status_every")
+"""The parameters only the node uses: its joint, the actuator limits' file, the status rate."""
 
 
 def parameter_default(name: str) -> Any:
