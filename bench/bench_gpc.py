@@ -6,7 +6,8 @@ tracking a 0.5 rad step with torque limits +-20 N m, so the limits are active fo
 Per (Nu, N2): the full ``JointGPC.step`` time (median, p99, µs) in N-R mode (fixed model) and RLS mode,
 N-R iteration counts; then, on the recorded N-R problems of the saturated phase
 (``min 1/2 U'QU + c'U, u_min <= U <= u_max``), the time of our Newton-Raphson minimiser (start point
-as in the controller, :meth:`NewtonRaphson.start_point`: the unconstrained optimum if inside, else the
+as in the controller, :meth:`NewtonRaphson.minimize`, compiled kernel; ``ours_reference`` is the
+plain-Python reference of the same algorithm, :meth:`NewtonRaphson.start_point`: the unconstrained optimum if inside, else the
 active-set crash, seeded by the shifted previous solution (primal-dual passes, a primal active-set
 fallback if they cycle), with the active inputs on the barrier's central path; its cost is included) against SLSQP (at ftol 1e-15, and at the loose ``SLSQP_LOOSE_FTOL``) and trust-constr (scipy, bounds, tight tolerances,
 on the problem scaled to unit Hessian norm) and OSQP (warm started, polished). Agreement: max |U - U_ours| over the
@@ -95,7 +96,7 @@ def main() -> None:
     repeat = 2 if args.quick else REPEAT
     a, b = nominal_joint_model(1.0, DT)
     rows = []
-    for nu in (1, 2, 5, 10):
+    for nu in (1, 2, 3, 5, 10):
         for n2 in (10, 50, 100):
             base = GPCConfig(N1=1, N2=n2, Nu=nu, lam=1e-8, a=a, b=b, u_min=-U_MAX, u_max=U_MAX, nr_s=1e-12)
             row: dict = {"Nu": nu, "N2": n2}
@@ -115,12 +116,15 @@ def main() -> None:
             if not probs:
                 rows.append(row)
                 continue
-            probs_l = [(p[0].tolist(), p[1], p[3].tolist()) for p in probs]
+            probs_a = [(np.ascontiguousarray(p[0]), np.array(p[1], dtype=float), np.ascontiguousarray(p[3])) for p in probs]
 
             def ours(p):
-                return nr.solve_floats(p[0], nr.start_point(p[0], p[2], p[1]))[0]
+                return nr.minimize(p[0], p[2], p[1]).U
 
-            it_ours = [nr.solve_floats(p[0], nr.start_point(p[0], p[2], p[1]))[1] for p in probs_l]
+            def ours_reference(p):
+                return nr.minimize(p[0], p[2], p[1], reference=True).U
+
+            it_ours = [nr.minimize(p[0], p[2], p[1]).iterations for p in probs_a]
             bounds = Bounds(np.full(nu, -U_MAX), np.full(nu, U_MAX))
 
             def slsqp(p, ftol=1e-15):
@@ -152,7 +156,8 @@ def main() -> None:
 
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                timed = time_solvers({"ours": (ours, probs_l), "slsqp": (slsqp, probs), "slsqp_loose": (slsqp_loose, probs),
+                timed = time_solvers({"ours": (ours, probs_a), "ours_reference": (ours_reference, probs_a),
+                                      "slsqp": (slsqp, probs), "slsqp_loose": (slsqp_loose, probs),
                                       "osqp": (osqp_warm, probs)}, repeat)
                 timed.update(time_solvers({"trust": (trust, probs)}, 1))  # 25-35 ms a problem: one round
             (t_ours, s_ours), (t_slsqp, s_slsqp), (t_slsqp_loose, s_slsqp_loose), (t_osqp, s_osqp), (t_trust, s_trust) = (
@@ -162,10 +167,12 @@ def main() -> None:
             def dev(sols):
                 return float(max(np.abs(np.asarray(x) - y).max() for x, y in zip(sols, s_ours)))
 
-            devs = {"slsqp": dev(s_slsqp), "slsqp_loose": dev(s_slsqp_loose), "trust_constr": dev(s_trust),
+            devs = {"ours_reference": dev(timed["ours_reference"][1]), "slsqp": dev(s_slsqp), "slsqp_loose": dev(s_slsqp_loose), "trust_constr": dev(s_trust),
                     "osqp": dev(s_osqp)}
             row["constrained"] = {
-                "problems": len(probs), "ours_us": round(t_ours, 1), "ours_iter_mean": round(float(np.mean(it_ours)), 2),
+                "problems": len(probs), "ours_us": round(t_ours, 1),
+                "ours_reference_us": round(timed["ours_reference"][0], 1),
+                "compiled_speedup": round(timed["ours_reference"][0] / t_ours, 1), "ours_iter_mean": round(float(np.mean(it_ours)), 2),
                 "ours_iter_max": int(max(it_ours)), "slsqp_us": round(t_slsqp, 1),
                 "trust_constr_us": round(t_trust, 1), "osqp_warm_us": round(t_osqp, 1),
                 "slsqp_ratio": round(t_slsqp / t_ours, 1), "slsqp_loose_us": round(t_slsqp_loose, 1),

@@ -250,15 +250,15 @@ def test_saturating_reference_keeps_input_inside_limits() -> None:
     assert st.u_nm > 4.9
 
 
-def test_nonfinite_solver_result_falls_back_to_clipped_analytic_law(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("compiled", [True, False])
+def test_nonfinite_solver_result_falls_back_to_clipped_analytic_law(monkeypatch: pytest.MonkeyPatch, compiled: bool) -> None:
     init = NewtonRaphson.__init__
 
-    def nan_solver(self: NewtonRaphson, *args: object, **kwargs: object) -> None:
-        init(self, *args, **kwargs)  # type: ignore[arg-type]
-        self.solve_floats = lambda c, U0: ([math.nan] * len(c), 3, False, math.nan)  # type: ignore[method-assign]
+    def no_iterations(self: NewtonRaphson, *args: object) -> None:
+        init(self, *args[:-1], 0)  # type: ignore[arg-type]  # max_iter = 0: the cost is never evaluated (NaN)
 
-    monkeypatch.setattr(NewtonRaphson, "__init__", nan_solver)
-    ctl = JointGPC(GPCConfig(mode="nr", u_min=-5.0, u_max=5.0))
+    monkeypatch.setattr(NewtonRaphson, "__init__", no_iterations)
+    ctl = JointGPC(GPCConfig(mode="nr", u_min=-5.0, u_max=5.0), compiled=compiled)
     st = ctl.step(0.0, np.full(10, 1.0))
     assert st.fallback and not st.converged
     p = predictor_matrices(CARIMAModel((-2.0, 1.0), (1e-7, 1e-7)), 1, 10, 2)

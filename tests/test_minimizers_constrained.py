@@ -94,8 +94,8 @@ def test_float_and_lapack_paths_agree_on_constrained_problems(nu: int) -> None:
     U0 = nr.start_point(c.tolist(), U_star.tolist(), [0.0] * nu)
     assert nr.small, "the float path is the one for this Nu"
     a = nr.solve(c, np.array(U0))
-    nr.small = False  # the public switch: solve() takes the LAPACK path
-    b = nr.solve(c, np.array(U0))
+    nr.small = False  # the public switch: the reference solve() takes the LAPACK path
+    b = nr.solve(c, np.array(U0), reference=True)
     np.testing.assert_allclose(a[0], b[0], atol=1e-12)
     assert a[1] == b[1] and a[2] == b[2]
     np.testing.assert_allclose(a[3], b[3], rtol=1e-10)

@@ -20,9 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gpc_controller import kernels
 from gpc_controller.carima import CARIMAModel, ModelError
 from gpc_controller.minimizers import (
-    CholeskyFactor, NewtonRaphson, SolverError, _potrf, _potrs, quadratic_in_u,
+    CholeskyFactor, NewtonRaphson, SolverError, analytic_increments, difference_matrix, quadratic_in_u,
 )
 from gpc_controller.predictor import free_response_matrix, free_response_t, predictor_matrices, step_response_fast
 from gpc_controller.rls import RLSEstimator
@@ -290,11 +291,15 @@ class JointGPC:
     ----------
     config : GPCConfig
         Validated on construction (raises :class:`GPCConfigError`).
+    compiled : bool
+        Step with the compiled kernels of :mod:`gpc_controller.kernels` (default), or with the plain
+        reference implementation (:meth:`_step_reference`, what the kernels are tested against).
     """
 
-    def __init__(self, config: GPCConfig) -> None:
+    def __init__(self, config: GPCConfig, *, compiled: bool = True) -> None:
         config.validate()
         self.config = config
+        self.compiled = bool(compiled)
         self._estimator: RLSEstimator | None = None
         self._build(config)
         self.last_u_nm = float(config.u_init)
@@ -314,6 +319,8 @@ class JointGPC:
         self._lam = cfg.lam_vector()
         self._tp = cfg.t_poly()
         self._tc = self._tp[1:]
+        self._tp_a = np.array(self._tp)
+        self._tc_a = np.array(self._tc)
         self._t_sum = sum(self._tp)
         self._n_yf, self._n_duf = _history_lengths(model, len(self._tc))
         self._fixed = _Fixed(cfg, model, self._n_yf, self._n_duf)
@@ -322,26 +329,23 @@ class JointGPC:
         self._u_max = float(cfg.u_max)
         self._adaptive = cfg.adaptive
         self._rls_mode = cfg.mode == "rls"
-        self._D = np.eye(cfg.Nu) - np.eye(cfg.Nu, k=-1)
+        self._D = difference_matrix(cfg.Nu)
         theta0 = model.theta()
         est = self._estimator
+        trace_max = float(cfg.rls_trace_max) if cfg.rls_trace_max else None
         if est is None or est.n != theta0.size or est.na != model.na:
-            est = RLSEstimator(theta0, model.na, cfg.rls_forgetting, cfg.rls_delta,
-                               cfg.rls_trace_max or None, cfg.rls_dead_zone, cfg.rls_b0_min_ratio)
+            est = RLSEstimator(theta0, model.na, cfg.rls_forgetting, cfg.rls_delta, trace_max, cfg.rls_dead_zone,
+                               cfg.rls_b0_min_ratio)
         else:
-            # keep theta and P (bumpless); take the new settings
-            est.mu = float(cfg.rls_forgetting)
-            est.trace_max = float(cfg.rls_trace_max) if cfg.rls_trace_max else est.n / float(cfg.rls_delta)
-            est.dead_zone = float(cfg.rls_dead_zone)
-            est.b0_min_ratio = float(cfg.rls_b0_min_ratio)
-            est._b0_sign = math.copysign(1.0, theta0[model.na])
-            est._b0_min = abs(theta0[model.na]) * est.b0_min_ratio
-            est.theta0 = theta0
-            est.delta = float(cfg.rls_delta)
+            est.retune(theta0, cfg.rls_forgetting, cfg.rls_delta, trace_max, cfg.rls_dead_zone, cfg.rls_b0_min_ratio)
         self._estimator = est
         self._trace_fixed = est.trace_P  # the estimator does not run with a fixed model
         self._cache: _Fixed | None = None
         self._quiet = 0
+        nw = self._N2 - self._N1 + 1
+        self._G = np.zeros((nw, self._Nu))
+        self._f = np.zeros(nw)
+        self._out = np.zeros(6)
 
     def reconfigure(self, config: GPCConfig) -> None:
         """Apply a new configuration between steps, bumplessly.
@@ -353,24 +357,24 @@ class JointGPC:
         takes effect at the next :meth:`step`.
         """
         config.validate()
-        old_U = self._U
-        old_yf = self._yf
-        old_duf = self._duf
-        old_dyf = self._dyf
+        old_U = self._U.tolist()
+        old_yf = self._yf.tolist()
+        old_duf = self._duf.tolist()
+        old_dyf = self._dyf.tolist()
         old_tp = self._tp
         self.config = config
         self._build(config)
-        self._U = _resize(old_U, self._Nu, old_U[-1] if old_U else self.last_u_nm)
+        self._U = np.array(_resize(old_U, self._Nu, old_U[-1] if old_U else self.last_u_nm))
         if self._tp != old_tp:
-            self._yf = [0.0] * self._n_yf
-            self._duf = [0.0] * self._n_duf
-            self._dyf = [0.0] * self._na
+            self._yf = np.zeros(self._n_yf)
+            self._duf = np.zeros(self._n_duf)
+            self._dyf = np.zeros(self._na)
             if self._started:
                 self._start(self._y_last)
             return
-        self._yf = _resize(old_yf, self._n_yf, old_yf[-1] if old_yf else 0.0)
-        self._dyf = _resize(old_dyf, self._na, 0.0)
-        self._duf = _resize(old_duf, self._n_duf, 0.0)
+        self._yf = np.array(_resize(old_yf, self._n_yf, old_yf[-1] if old_yf else 0.0))
+        self._dyf = np.array(_resize(old_dyf, self._na, 0.0))
+        self._duf = np.array(_resize(old_duf, self._n_duf, 0.0))
 
     def reset(self, y_rad: float | None = None, u_nm: float | None = None, *, estimator: bool = False) -> None:
         """Re-initialise the histories as if the joint had rested at ``y_rad`` under ``u_nm``.
@@ -386,10 +390,10 @@ class JointGPC:
             self._quiet = 0
         u = self.config.u_init if u_nm is None else float(u_nm)
         self.last_u_nm = min(max(u, self._u_min), self._u_max)
-        self._yf = [0.0] * self._n_yf
-        self._dyf = [0.0] * self._na
-        self._duf = [0.0] * self._n_duf
-        self._U = [self.last_u_nm] * self._Nu
+        self._yf = np.zeros(self._n_yf)
+        self._dyf = np.zeros(self._na)
+        self._duf = np.zeros(self._n_duf)
+        self._U = np.full(self._Nu, self.last_u_nm)
         self._y_last = 0.0
         self._started = False
         if y_rad is not None:
@@ -397,10 +401,9 @@ class JointGPC:
 
     def _start(self, y: float) -> None:
         # at rest y is constant, so y_f = y / T(1)
-        yf = y / self._t_sum
-        self._yf = [yf] * self._n_yf
-        self._dyf = [0.0] * self._na
-        self._duf = [0.0] * self._n_duf
+        self._yf = np.full(self._n_yf, y / self._t_sum)
+        self._dyf = np.zeros(self._na)
+        self._duf = np.zeros(self._n_duf)
         self._y_last = y
         self._started = True
 
@@ -412,11 +415,7 @@ class JointGPC:
     @property
     def U(self) -> np.ndarray:
         """The last minimiser solution ``[u(t), ..., u(t+Nu-1)]`` (N-R modes; the next warm start)."""
-        return np.array(self._U)
-
-    def filtered_history(self) -> tuple[np.ndarray, np.ndarray]:
-        """``([y_f(t), y_f(t-1), ...], [du_f(t-1), du_f(t-2), ...])`` after the last step (T = 1: y, du)."""
-        return np.array(self._yf), np.array(self._duf)
+        return self._U.copy()
 
     # -- the step ------------------------------------------------------------------------------
     def step(self, y_rad: float, yr_future_rad: np.ndarray) -> GPCStep:
@@ -432,15 +431,56 @@ class JointGPC:
         t0 = time.perf_counter()
         if not math.isfinite(y_rad):
             raise ValueError(f"y_rad={y_rad} is not finite")
-        N2 = self._N2
-        if len(yr_future_rad) < N2:
-            raise ValueError(f"yr_future_rad has {len(yr_future_rad)} samples; needs N2={N2}")
+        if len(yr_future_rad) < self._N2:
+            raise ValueError(f"yr_future_rad has {len(yr_future_rad)} samples; needs N2={self._N2}")
         if not self._started:
             self._start(y_rad)
         self._y_last = y_rad
-        yf = self._yf
-        duf = self._duf
-        dyfh = self._dyf
+        if not self.compiled:
+            return self._step_reference(y_rad, yr_future_rad, t0)
+        est = self._estimator
+        assert est is not None
+        yr = np.asarray(yr_future_rad, dtype=float)
+        u0 = self.last_u_nm
+        status = kernels.filter_and_estimate(y_rad, self._tc_a, self._yf, self._dyf, self._duf, self._d,
+                                             self._adaptive, est.theta, est.P, est.theta0, est.kernel_settings)
+        if self._adaptive:
+            est.count(status)
+            fx = self._quiet_model(est, status != kernels.RLS_SKIPPED)
+            trace_P = est.trace_P
+            theta = est.theta.copy() if fx is None else fx.theta
+        else:
+            fx = self._fixed
+            theta = fx.theta
+            trace_P = self._trace_fixed
+        out = self._out
+        if fx is not None:
+            nr = fx.nr
+            kernels.fixed_solve(self._yf, self._duf, yr, self._N1, self._N2, u0, self._rls_mode, fx.Mz, fx.z, fx.H11,
+                                nr.Q, nr._rowsum_a, nr._urs_hi_a, nr._urs_lo_a, nr._Qd, nr._dcurv_a, nr._par, nr._ipar,
+                                self._U, self._tc_a, out)
+        elif self._rls_mode:
+            kernels.adaptive_solve(theta, self._na, self._d, self._tp_a, self._yf, self._duf, yr, self._N1, self._N2,
+                                   self._lam, u0, self._u_min, self._u_max, self._G, self._f, out)
+        else:
+            kernels.adaptive_prediction(theta, self._na, self._d, self._tp_a, self._yf, self._duf, self._N1, self._N2,
+                                        self._G, self._f)
+            u, J, it, conv, fb = self._nr_adaptive(self._G, self._f, yr[self._N1 - 1 : self._N2], u0)
+            kernels.finish(u, J, u0, fb, self._u_min, self._u_max, self._tc_a, self._duf, out)
+            out[4] = it
+            out[5] = conv
+        u = float(out[0])
+        self.last_u_nm = u
+        return GPCStep(u_nm=u, du_nm=float(out[1]), J=float(out[2]), iterations=int(out[4]), converged=bool(out[5]),
+                       solve_time_us=(time.perf_counter() - t0) * 1e6, theta=theta, trace_P=trace_P,
+                       fallback=bool(out[3]))
+
+    def _step_reference(self, y_rad: float, yr_future_rad: np.ndarray, t0: float) -> GPCStep:
+        """:meth:`step` in plain Python/numpy: the reference the compiled kernels are tested against."""
+        N2 = self._N2
+        yf = self._yf.tolist()
+        duf = self._duf.tolist()
+        dyfh = self._dyf.tolist()
         yf_now = y_rad
         i = 0
         for ti in self._tc:
@@ -452,7 +492,7 @@ class JointGPC:
         if self._adaptive:
             assert est is not None
             d = self._d
-            updated = est.update(np.array(dyfh + duf[d : d + self._nb1]), dyf)  # eq. (14), filtered increments
+            updated = est.update_reference(np.array(dyfh + duf[d : d + self._nb1]), dyf)  # eq. (14), filtered increments
         yf.insert(0, yf_now)
         yf.pop()
         if dyfh:
@@ -475,9 +515,13 @@ class JointGPC:
             w = np.asarray(yr_future_rad[self._N1 - 1 : N2], dtype=float)
             G, f = self._adaptive_prediction(theta, yf, duf)
             if self._rls_mode:
-                u, J = self._analytic_adaptive(G, f, w, u0)
+                try:
+                    dut, J = analytic_increments(G, self._lam, f, w)
+                    u = u0 + float(dut[0])
+                except SolverError:
+                    u = J = math.nan
             else:
-                u, J, iterations, converged, fallback = self._nr_adaptive(G, f, w, u0)
+                u, J, iterations, converged, fallback = self._nr_adaptive(G, f, w, u0, reference=True)
         else:
             u, J, iterations, converged, fallback = self._fast(fx, yf, duf, yr_future_rad, u0)
         if not math.isfinite(u):
@@ -494,6 +538,9 @@ class JointGPC:
             i += 1
         duf.insert(0, duf_now)
         duf.pop()
+        self._yf[:] = yf
+        self._duf[:] = duf
+        self._dyf[:] = dyfh
         self.last_u_nm = u
         return GPCStep(u_nm=u, du_nm=du, J=J, iterations=iterations, converged=converged,
                        solve_time_us=(time.perf_counter() - t0) * 1e6, theta=theta,
@@ -501,7 +548,7 @@ class JointGPC:
 
     def _fast(self, fx: _Fixed, yf: list[float], duf: list[float], yr_future_rad: np.ndarray,
               u0: float) -> tuple[float, float, int, bool, bool]:
-        """One step with a model whose matrices are precomputed (:class:`_Fixed`).
+        """One reference step with a model whose matrices are precomputed (:class:`_Fixed`).
 
         N-R mode: Newton-Raphson (eqs. 20-25) warm started at the unconstrained optimum when it is
         inside the box (:meth:`NewtonRaphson.start_point`); RLS mode: the analytic law (eq. 10), which
@@ -528,14 +575,14 @@ class JointGPC:
             return U_unc[0], 0.5 * phi + k0, 0, True, False
         nr = fx.nr
         try:
-            U, iterations, converged, phi = nr.solve_floats(c, nr.start_point(c, U_unc, self._shifted()))
+            U, iterations, converged, phi = nr.minimize(c, U_unc, self._shifted(), reference=True)
             u = U[0]
             J = phi + k0
         except SolverError:
             u = J = math.nan
             iterations, converged = 0, False
         if math.isfinite(u) and math.isfinite(J):
-            self._U = U
+            self._U[:] = U
             return u, J, iterations, converged, False
         return U_unc[0], J, iterations, False, True
 
@@ -560,7 +607,7 @@ class JointGPC:
         return self._cache
 
     def _shifted(self) -> list[float]:
-        U = self._U
+        U = self._U.tolist()
         return U[1:] + U[-1:] if len(U) > 1 else list(U)
 
     def _adaptive_prediction(self, theta: np.ndarray, yf: list[float], duf: list[float]) -> tuple[np.ndarray, np.ndarray]:
@@ -583,41 +630,29 @@ class JointGPC:
             G[start:, k] = gs[N1 - 1 + start - k : N2 - k]
         return G, f
 
-    def _analytic_adaptive(self, G: np.ndarray, f: np.ndarray, w: np.ndarray, u0: float) -> tuple[float, float]:
-        """Eq. (10) by Cholesky; returns the unclipped ``u(t)`` and J of eq. (4)."""
-        lam = self._lam
-        H = G.T @ G
-        H.flat[:: H.shape[0] + 1] += lam
-        c, info = _potrf(H, lower=0, overwrite_a=1)
-        if info != 0:
-            return math.nan, math.nan
-        e = w - f
-        dut, _ = _potrs(c, G.T @ e, lower=0)
-        res = G @ dut - e
-        return u0 + float(dut[0]), float(res @ res + dut @ (lam * dut))
-
-    def _nr_adaptive(self, G: np.ndarray, f: np.ndarray, w: np.ndarray, u0: float) -> tuple[float, float, int, bool, bool]:
+    def _nr_adaptive(self, G: np.ndarray, f: np.ndarray, w: np.ndarray, u0: float,
+                     reference: bool = False) -> tuple[float, float, int, bool, bool]:
+        """N-R with the estimate (``adapt=True``): the U-form of eq. (9) rebuilt, then minimised."""
         cfg = self.config
-        lam = self._lam
-        D = self._D
-        H = G.T @ G
-        H.flat[:: H.shape[0] + 1] += lam
-        Q = 2.0 * D.T @ H @ D
+        H, Q, R1, v0 = quadratic_in_u(G, self._lam)
         r = f - w
-        c = 2.0 * (D.T @ (G.T @ r)) - 2.0 * u0 * (D.T @ H[:, 0])
+        c = R1 @ r - u0 * v0
         nr = NewtonRaphson(Q, cfg.u_min, cfg.u_max, cfg.nr_s, cfg.nr_barrier_eps, cfg.nr_eps, cfg.nr_floor, cfg.nr_max_iter)
         try:
             U_unc = np.linalg.solve(Q, -c).tolist()
-            cl = c.tolist()
-            U, it, conv, phi = nr.solve_floats(cl, nr.start_point(cl, U_unc, self._shifted()))
+            U, it, conv, phi = nr.minimize(c.tolist(), U_unc, self._shifted(), reference=reference)
         except (SolverError, np.linalg.LinAlgError):
             U, it, conv, phi = [math.nan] * self._Nu, 0, False, math.nan
         u = float(U[0])
         J = phi + u0 * u0 * float(H[0, 0]) - 2.0 * u0 * float(r @ G[:, 0]) + float(r @ r)
         if math.isfinite(u) and math.isfinite(J):
-            self._U = list(U)
+            self._U[:] = U
             return u, J, it, conv, False
-        u_a, J_a = self._analytic_adaptive(G, f, w, u0)
+        try:
+            dut, J_a = analytic_increments(G, self._lam, f, w)
+            u_a = u0 + float(dut[0])
+        except SolverError:
+            u_a, J_a = math.nan, math.nan
         return u_a, (J_a if math.isfinite(J_a) else math.inf), it, False, True
 
 

@@ -15,10 +15,13 @@ derivative ``2s/(u - u_min + eps_b)^3 + 2s/(u_max - u + eps_b)^3`` (eq. 25).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 from operator import add as _add, mul as _mul, sub as _sub
 
 import numpy as np
 from scipy.linalg import lapack
+
+from gpc_controller import kernels
 
 _getrf = lapack.dgetrf
 _getrs = lapack.dgetrs
@@ -31,6 +34,61 @@ _inf = math.inf
 
 class SolverError(ArithmeticError):
     """A factorisation failed (singular or indefinite matrix)."""
+
+
+class NRResult(NamedTuple):
+    """Result of :meth:`NewtonRaphson.solve` / :meth:`NewtonRaphson.minimize`."""
+
+    U: np.ndarray
+    """The minimiser ``[u(t), ..., u(t+Nu-1)]``, strictly inside the box."""
+    iterations: int
+    converged: bool
+    """The stop rule held (at a finite cost) before ``max_iter``."""
+    cost: float
+    """``1/2 U'QU + c'U + barrier`` at ``U`` (without the constant ``k0`` of the quadratic)."""
+
+
+class _LoopConstants(NamedTuple):
+    """What the plain-float Newton loop (:meth:`NewtonRaphson._solve_small`) reads every iteration."""
+
+    Q: list[list[float]]
+    Qa: np.ndarray
+    n: int
+    s: float
+    s2: float
+    umin: float
+    umax: float
+    lo_b: float
+    """``u_min - eps_b``, the barrier's lower pole."""
+    hi_b: float
+    lo_i: float
+    """``u_min + inner``, the lowest iterate."""
+    hi_i: float
+    eps: float
+    floor: float
+    tau: float
+    Qd: list[float]
+    mode: int
+    """The Hessian solve of :meth:`NewtonRaphson._hsolve`."""
+    numpy_mv: bool
+    """``Q U`` as one numpy product (``Nu > MATVEC_FLOATS_NU``)."""
+    lim: float
+    """``eps * floor``, the cheap first half of the stop test."""
+
+
+class _FirstIteration(NamedTuple):
+    """The first Newton iteration's terms at a crash point (:meth:`NewtonRaphson._place_all`)."""
+
+    U: list[float]
+    U_copy: list[float]
+    c: list[float]
+    c_copy: list[float]
+    cb: list[float]
+    h: list[float]
+    hq: list[float]
+    rhs: list[float]
+    delta: list[float]
+    ub: float
 
 
 def difference_matrix(nu: int) -> np.ndarray:
@@ -198,10 +256,17 @@ def cholesky_solve_floats(L: list[list[float]], b: list[float]) -> list[float]:
 class NewtonRaphson:
     """Damped Newton-Raphson on ``1/2 U'QU + c'U + barrier(U)`` (eqs. 20-25), LU solves.
 
-    The LU (partial pivoting) is LAPACK getrf/getrs (the numpy path, :meth:`solve` above ``SMALL_NU``);
-    on the plain-float path (``Nu <= SMALL_NU``, the controller's) it is unrolled for ``Nu <= 2``,
+    Entry points: :meth:`minimize` (start point, then Newton; what the controller calls) and
+    :meth:`solve` (Newton from a given start), each returning an :class:`NRResult`. Both run the
+    compiled kernels of :mod:`gpc_controller.kernels` unless ``reference=True``, which runs the
+    plain-Python reference below (:meth:`start_point`, :meth:`crash`, :meth:`solve_floats`): the
+    kernels repeat its operations in the same order.
+
+    In the reference the LU (partial pivoting) is LAPACK getrf/getrs (the numpy path above
+    ``SMALL_NU``); on the plain-float path (``Nu <= SMALL_NU``) it is unrolled for ``Nu <= 2``,
     :func:`ludcmp`/:func:`lubksb` up to ``LU_FLOATS_NU`` and LAPACK dgesv (getrf then getrs, one
-    call) above. The instance's parameters are fixed at construction (constants are precomputed).
+    call) above; the kernels use the ludcmp/lubksb loop for every ``Nu > 2``. The instance's
+    parameters are fixed at construction (constants are precomputed).
 
     Every iterate stays in ``[u_min + inner, u_max - inner]``, strictly inside the box, so that no
     barrier term or step-length ratio divides by a non-positive distance: the Newton step is shortened
@@ -248,7 +313,7 @@ class NewtonRaphson:
         self.eps_b = float(eps_b)
         self.eps = float(eps)
         self.floor = float(floor)
-        self.max_iter = int(max_iter)
+        self._max_iter = int(max_iter)
         if not (math.isfinite(self.u_min) and math.isfinite(self.u_max) and self.u_min < self.u_max):
             raise ValueError(f"barrier box [{self.u_min!r}, {self.u_max!r}] must be finite with u_min < u_max")
         for name, v in (("s", self.s), ("eps_b", self.eps_b)):
@@ -283,17 +348,39 @@ class NewtonRaphson:
         self._hi_m = self.u_max - self.margin
         self._pk = (self.s, 2.0 * self.s, self.eps_b, self.u_min - self.eps_b, self.u_max + self.eps_b,
                     self.inner, self._dmax)
-        self._pre: tuple | None = None  # barrier terms at the last crash point, see _solve_small
+        self._pre: _FirstIteration | None = None  # barrier terms at the last crash point, see _solve_small
         if self.small:
             self.solve_floats = self._solve_small  # type: ignore[method-assign]  # one call less per step
-        self._k = (self._Ql, self.Q, n, self.s, 2.0 * self.s, self.u_min, self.u_max, self.u_min - self.eps_b,
-                   self.u_max + self.eps_b, self.u_min + self.inner, self.u_max - self.inner, self.eps, self.floor,
-                   self.tau, self._Qdl, self._lu_mode, n > MATVEC_FLOATS_NU, self.eps * self.floor)
+        self._k = _LoopConstants(self._Ql, self.Q, n, self.s, 2.0 * self.s, self.u_min, self.u_max,
+                                 self.u_min - self.eps_b, self.u_max + self.eps_b, self.u_min + self.inner,
+                                 self.u_max - self.inner, self.eps, self.floor, self.tau, self._Qdl, self._lu_mode,
+                                 n > MATVEC_FLOATS_NU, self.eps * self.floor)
         self._dcurv = [(self.s / q) ** (1.0 / 3.0) - self.eps_b if q > 0.0 else math.inf for q in self._Qdl]
+        par = np.empty(kernels.N_PAR)
+        par[[kernels.P_UMIN, kernels.P_UMAX, kernels.P_S, kernels.P_S2, kernels.P_EPSB, kernels.P_EPS,
+             kernels.P_FLOOR, kernels.P_MARGIN, kernels.P_INNER]] = (
+            self.u_min, self.u_max, self.s, 2.0 * self.s, self.eps_b, self.eps, self.floor, self.margin, self.inner)
+        par[[kernels.P_NEAR_HI, kernels.P_NEAR_LO, kernels.P_DMAX, kernels.P_TAU, kernels.P_ARMIJO, kernels.P_LIM]] = (
+            self._near_hi, self._near_lo, self._dmax, self.tau, self.armijo, self.eps * self.floor)
+        par[[kernels.P_LO_B, kernels.P_HI_B, kernels.P_LO_I, kernels.P_HI_I, kernels.P_LO_M, kernels.P_HI_M]] = (
+            self.u_min - self.eps_b, self.u_max + self.eps_b, self._lo_i, self._hi_i, self._lo_m, self._hi_m)
+        self._par = par
+        self._ipar = np.array([self._max_iter, self.max_backtracks, self.crash_max, self.primal_max], dtype=np.int64)
+        self._rowsum_a = np.array(self._rowsum)
+        self._urs_hi_a = np.array(self._urs_hi)
+        self._urs_lo_a = np.array(self._urs_lo)
+        self._dcurv_a = np.array(self._dcurv)
+        self._no_pre = np.zeros((5, self.nu))
 
-    def interior(self, U: np.ndarray) -> np.ndarray:
-        """Project ``U`` into the strict interior (for warm starts)."""
-        return np.clip(U, self.u_min + self.margin, self.u_max - self.margin)
+    @property
+    def max_iter(self) -> int:
+        """Iteration cap (settable)."""
+        return self._max_iter
+
+    @max_iter.setter
+    def max_iter(self, value: int) -> None:
+        self._max_iter = int(value)
+        self._ipar[kernels.I_MAX_ITER] = self._max_iter
 
     def cost(self, U: np.ndarray, c: np.ndarray) -> float:
         """``1/2 U'QU + c'U + barrier`` (without the constant k0)."""
@@ -320,18 +407,58 @@ class NewtonRaphson:
         dU, _ = _getrs(lu, piv, -self.gradient(U, c))
         return dU
 
-    def solve(self, c: np.ndarray, U0: np.ndarray) -> tuple[np.ndarray, int, bool, float]:
-        """Minimise from ``U0`` (projected into the interior).
+    def minimize(self, c: np.ndarray | list[float], U_unc: np.ndarray | list[float],
+                 U_prev: np.ndarray | list[float], *, reference: bool = False) -> NRResult:
+        """Minimise ``1/2 U'QU + c'U + barrier``: :meth:`start_point` then Newton-Raphson from it.
 
-        Returns
-        -------
-        U, iterations, converged, cost
-            ``cost`` excludes the constant ``k0`` of the quadratic.
+        Parameters
+        ----------
+        c : array_like
+            Linear term of the U-form of eq. (9).
+        U_unc : array_like
+            The unconstrained optimum ``-Q^-1 c``.
+        U_prev : array_like
+            The previous solution, shifted (the other warm-start candidate).
+        reference : bool
+            Run the plain-Python reference (:meth:`start_point`, :meth:`solve_floats`) instead of the
+            compiled kernel (:func:`gpc_controller.kernels.nr_solve`); same results (bitwise for
+            ``Nu <= 3``, to rounding above, where the reference's LU is LAPACK).
+
+        Raises
+        ------
+        SolverError
+            The Newton system was singular.
         """
-        if self.small:
-            U, it, conv, phi = self._solve_small(c.tolist(), U0.tolist())
-            return np.array(U), it, conv, phi
-        return self._solve_numpy(np.asarray(c, dtype=float), np.asarray(U0, dtype=float))
+        if reference:
+            cl = [float(v) for v in c]
+            U, it, conv, phi = self.solve_floats(cl, self.start_point(cl, [float(v) for v in U_unc],
+                                                                      [float(v) for v in U_prev]))
+            return NRResult(np.array(U, dtype=float), it, conv, phi)
+        U = np.empty(self.nu)
+        it, conv, phi, status = kernels.nr_solve(
+            self.Q, np.asarray(c, dtype=float), np.asarray(U_unc, dtype=float), np.asarray(U_prev, dtype=float),
+            self._rowsum_a, self._urs_hi_a, self._urs_lo_a, self._Qd, self._dcurv_a, self._par, self._ipar, U)
+        if status != kernels.NR_OK:
+            raise SolverError("Hessian is singular (zero pivot)")
+        return NRResult(U, it, conv, phi)
+
+    def solve(self, c: np.ndarray, U0: np.ndarray, *, reference: bool = False) -> NRResult:
+        """Minimise from ``U0`` (projected into the interior) by Newton-Raphson (eqs. 20-25).
+
+        ``reference=True`` runs the plain-Python loop (:meth:`solve_floats`, LAPACK above
+        ``SMALL_NU``) instead of the compiled kernel (:func:`gpc_controller.kernels.newton`).
+        """
+        if reference:
+            if self.small:
+                U, it, conv, phi = self._solve_small(np.asarray(c, dtype=float).tolist(), np.asarray(U0, dtype=float).tolist())
+                return NRResult(np.array(U), it, conv, phi)
+            return NRResult(*self._solve_numpy(np.asarray(c, dtype=float), np.asarray(U0, dtype=float)))
+        U = np.array(U0, dtype=float)
+        it, conv, phi, status = kernels.newton(self.Q, np.asarray(c, dtype=float), U, False, self._no_pre, self._Qd,
+                                               self._par, self._ipar)
+        if status != kernels.NR_OK:
+            raise SolverError("Hessian is singular (zero pivot)")
+        return NRResult(U, it, conv, phi)
 
     def solve_lapack(self, c: np.ndarray, U0: np.ndarray) -> tuple[np.ndarray, int, bool, float]:
         """:meth:`solve` by the numpy/LAPACK iteration whatever ``Nu`` (what the plain-float path of
@@ -626,7 +753,7 @@ class NewtonRaphson:
             h.append(hi)
             hq.append(qd + hi)
             rhs.append(hi * dl - (t + bg))
-        self._pre = (U, list(U), c, list(c), cb, h, hq, rhs, delta, ub)
+        self._pre = _FirstIteration(U, list(U), c, list(c), cb, h, hq, rhs, delta, ub)
         return U
 
     def _free_solve(self, L: list[list[float]], F: list[int], act: list[int], U: list[float], c: list[float]) -> None:
@@ -707,9 +834,9 @@ class NewtonRaphson:
         pre = self._pre
         self._pre = None
         rhs = None
-        if pre is not None and U0 is pre[0] and c is pre[2] and U0 == pre[1] and c == pre[3]:
+        if pre is not None and U0 is pre.U and c is pre.c and U0 == pre.U_copy and c == pre.c_copy:
             U = U0
-            cb, h, hq, rhs, delta = pre[4:9]
+            cb, h, hq, rhs, delta = pre.cb, pre.h, pre.hq, pre.rhs, pre.delta
         else:
             U = [lo_i if v < lo_i else hi_i if v > hi_i else v for v in U0]
             chk = sum(U)

@@ -19,6 +19,8 @@ import math
 
 import numpy as np
 
+from gpc_controller import kernels
+
 
 class RLSError(ValueError):
     """Invalid estimator settings or prior (e.g. the deadlocking zero prior)."""
@@ -77,6 +79,39 @@ class RLSEstimator:
         self.P = np.eye(self.n) / self.delta
         self.updates = 0
         self.skipped = 0
+        self.kernel_settings = np.empty(7)
+        self._pack()
+
+    def _pack(self) -> None:
+        """The settings as :func:`gpc_controller.kernels.filter_and_estimate` takes them."""
+        self.kernel_settings[:] = (self.mu, self.dead_zone, self.trace_max, self.b0_min_ratio, self._b0_sign,
+                                   self._b0_min, self.delta)
+
+    def retune(self, theta0: np.ndarray, forgetting: float, delta: float, trace_max: float | None,
+               dead_zone: float, b0_min_ratio: float) -> None:
+        """New settings and prior, keeping the current theta and P (a bumpless reconfiguration).
+
+        ``theta0`` (same size and ``na``) is the prior a later :meth:`reset` returns to and the b0
+        projection's reference; the other parameters are those of the constructor.
+        """
+        th = np.array(theta0, dtype=float)
+        if th.shape != (self.n,):
+            raise RLSError(f"theta0 has {th.size} entries; the estimator has {self.n}")
+        if th[self.na] == 0.0:
+            raise RLSError("prior b0=0 gives no sign for the b0 projection; give a non-zero b0")
+        if not 0.0 < forgetting <= 1.0:
+            raise RLSError(f"forgetting={forgetting} must be in (0, 1]")
+        if not delta > 0.0:
+            raise RLSError(f"delta={delta} must be > 0")
+        self.mu = float(forgetting)
+        self.delta = float(delta)
+        self.trace_max = float(trace_max) if trace_max else self.n / self.delta
+        self.dead_zone = float(dead_zone)
+        self.b0_min_ratio = float(b0_min_ratio)
+        self._b0_sign = math.copysign(1.0, th[self.na])
+        self._b0_min = abs(th[self.na]) * self.b0_min_ratio
+        self.theta0 = th
+        self._pack()
 
     def reset(self) -> None:
         """Back to the prior with ``P = I / delta``."""
@@ -84,7 +119,7 @@ class RLSEstimator:
         self.P = np.eye(self.n) / self.delta
 
     def soften(self) -> None:
-        """Keep theta but reset P (after a simulator restart the old covariance is stale)."""
+        """Keep theta but reset P to ``I / delta`` (when rounding destroyed its positive definiteness)."""
         self.P = np.eye(self.n) / self.delta
 
     @property
@@ -92,7 +127,30 @@ class RLSEstimator:
         return float(np.trace(self.P))
 
     def update(self, phi: np.ndarray, y: float) -> bool:
-        """One RLS step, eqs. (16)-(19); returns False when the dead zone skipped it."""
+        """One RLS step, eqs. (16)-(19), by the compiled kernel; returns False when the dead zone skipped it.
+
+        Same operations as :meth:`update_reference` (:func:`gpc_controller.kernels.rls_update`).
+        """
+        status = kernels.rls_update(self.theta, self.P, np.asarray(phi, dtype=float), float(y), self.mu,
+                                    self.dead_zone, self.trace_max, self.na, self.b0_min_ratio, self._b0_sign,
+                                    self._b0_min)
+        if status == kernels.RLS_RESET:
+            self.reset()
+        elif status == kernels.RLS_SOFTEN:
+            self.soften()
+        return self.count(status)
+
+    def count(self, status: int) -> bool:
+        """Book an update done by a kernel (:data:`gpc_controller.kernels.RLS_SKIPPED`, ...); returns
+        whether theta was updated."""
+        if status == kernels.RLS_SKIPPED:
+            self.skipped += 1
+            return False
+        self.updates += 1
+        return True
+
+    def update_reference(self, phi: np.ndarray, y: float) -> bool:
+        """One RLS step, eqs. (16)-(19), in numpy; returns False when the dead zone skipped it."""
         theta = self.theta
         e = y - float(theta @ phi)  # eq. (18), a-priori error
         if not abs(e) > self.dead_zone:
