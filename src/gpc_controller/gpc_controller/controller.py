@@ -282,6 +282,10 @@ class _Fixed:
         th = model.theta()
         th.flags.writeable = False
         self.theta = th
+        # the arguments of kernels.fixed_step after the histories (the estimator's are unused there)
+        P = np.zeros((th.size, th.size))
+        self.kernel_args = (np.zeros(th.size), P, np.zeros(th.size), np.zeros(7), cfg.N1, cfg.N2, cfg.mode == "rls", self.Mz, self.z, self.H11,
+                            *self.nr.kernel_args)
 
 
 class JointGPC:
@@ -345,7 +349,7 @@ class JointGPC:
         nw = self._N2 - self._N1 + 1
         self._G = np.zeros((nw, self._Nu))
         self._f = np.zeros(nw)
-        self._out = np.zeros(6)
+        self._out = np.zeros(7)  # u, du, J, fallback, iterations, converged, trace(P)
 
     def reconfigure(self, config: GPCConfig) -> None:
         """Apply a new configuration between steps, bumplessly.
@@ -440,40 +444,45 @@ class JointGPC:
             return self._step_reference(y_rad, yr_future_rad, t0)
         est = self._estimator
         assert est is not None
-        yr = np.asarray(yr_future_rad, dtype=float)
+        yr = yr_future_rad if type(yr_future_rad) is np.ndarray else np.asarray(yr_future_rad, dtype=float)
         u0 = self.last_u_nm
-        status = kernels.filter_and_estimate(y_rad, self._tc_a, self._yf, self._dyf, self._duf, self._d,
-                                             self._adaptive, est.theta, est.P, est.theta0, est.kernel_settings)
-        if self._adaptive:
-            est.count(status)
-            fx = self._quiet_model(est, status != kernels.RLS_SKIPPED)
-            trace_P = est.trace_P
-            theta = est.theta.copy() if fx is None else fx.theta
-        else:
-            fx = self._fixed
-            theta = fx.theta
-            trace_P = self._trace_fixed
         out = self._out
+        if not self._adaptive:
+            fx = self._fixed
+            kernels.fixed_step(y_rad, yr, u0, *self._step_args(), *fx.kernel_args, self._U, out)
+            u = float(out[0])
+            self.last_u_nm = u
+            return GPCStep(u, float(out[1]), float(out[2]), int(out[4]), bool(out[5]), (time.perf_counter() - t0) * 1e6,
+                           fx.theta, self._trace_fixed, bool(out[3]))
+        status = kernels.filter_and_estimate(y_rad, *self._step_args(), self._adaptive, est.theta, est.P, est.theta0,
+                                             est.kernel_settings, out)
+        est.count(status)
+        fx = self._quiet_model(est, status != kernels.RLS_SKIPPED)
+        trace_P = float(out[6])
         if fx is not None:
-            nr = fx.nr
-            kernels.fixed_solve(self._yf, self._duf, yr, self._N1, self._N2, u0, self._rls_mode, fx.Mz, fx.z, fx.H11,
-                                nr.Q, nr._rowsum_a, nr._urs_hi_a, nr._urs_lo_a, nr._Qd, nr._dcurv_a, nr._par, nr._ipar,
+            theta = fx.theta
+            kernels.fixed_solve(self._yf, self._duf, yr, self._N1, self._N2, u0, self._rls_mode, *fx.kernel_args[7:],
                                 self._U, self._tc_a, out)
-        elif self._rls_mode:
-            kernels.adaptive_solve(theta, self._na, self._d, self._tp_a, self._yf, self._duf, yr, self._N1, self._N2,
-                                   self._lam, u0, self._u_min, self._u_max, self._G, self._f, out)
         else:
-            kernels.adaptive_prediction(theta, self._na, self._d, self._tp_a, self._yf, self._duf, self._N1, self._N2,
-                                        self._G, self._f)
-            u, J, it, conv, fb = self._nr_adaptive(self._G, self._f, yr[self._N1 - 1 : self._N2], u0)
-            kernels.finish(u, J, u0, fb, self._u_min, self._u_max, self._tc_a, self._duf, out)
-            out[4] = it
-            out[5] = conv
+            theta = est.theta.copy()
+            if self._rls_mode:
+                kernels.adaptive_solve(theta, self._na, self._d, self._tp_a, self._yf, self._duf, yr, self._N1, self._N2,
+                                       self._lam, u0, self._u_min, self._u_max, self._G, self._f, out)
+            else:
+                kernels.adaptive_prediction(theta, self._na, self._d, self._tp_a, self._yf, self._duf, self._N1,
+                                            self._N2, self._G, self._f)
+                u, J, it, conv, fb = self._nr_adaptive(self._G, self._f, yr[self._N1 - 1 : self._N2], u0)
+                kernels.finish(u, J, u0, fb, self._u_min, self._u_max, self._tc_a, self._duf, out)
+                out[4] = it
+                out[5] = conv
         u = float(out[0])
         self.last_u_nm = u
-        return GPCStep(u_nm=u, du_nm=float(out[1]), J=float(out[2]), iterations=int(out[4]), converged=bool(out[5]),
-                       solve_time_us=(time.perf_counter() - t0) * 1e6, theta=theta, trace_P=trace_P,
-                       fallback=bool(out[3]))
+        return GPCStep(u, float(out[1]), float(out[2]), int(out[4]), bool(out[5]), (time.perf_counter() - t0) * 1e6,
+                       theta, trace_P, bool(out[3]))
+
+    def _step_args(self) -> tuple:
+        """The history arguments of :func:`~gpc_controller.kernels.filter_and_estimate`."""
+        return (self._tc_a, self._yf, self._dyf, self._duf, self._d)
 
     def _step_reference(self, y_rad: float, yr_future_rad: np.ndarray, t0: float) -> GPCStep:
         """:meth:`step` in plain Python/numpy: the reference the compiled kernels are tested against."""

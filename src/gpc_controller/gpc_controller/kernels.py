@@ -954,10 +954,10 @@ def analytic_law(G: np.ndarray, f: np.ndarray, w: np.ndarray, lam: np.ndarray, u
 @njit(cache=True)
 def filter_and_estimate(y: float, tc: np.ndarray, yf: np.ndarray, dyf: np.ndarray, duf: np.ndarray, d: int,
                         adaptive: bool, theta: np.ndarray, P: np.ndarray, theta0: np.ndarray,
-                        rp: np.ndarray) -> int:
+                        rp: np.ndarray, out: np.ndarray) -> int:
     """First half of JointGPC.step: ``y_f = y / T``, the RLS update on the filtered increments
     (eq. 14), the shift of the y_f and dy_f histories. ``rp = [mu, dead_zone, trace_max, b0_min_ratio,
-    b0_sign, b0_min, delta]``. Returns the RLS outcome (the reset is done here)."""
+    b0_sign, b0_min, delta]``. Returns the RLS outcome (the reset is done here); ``out[6] = trace(P)``."""
     nt = tc.shape[0]
     yf_now = y
     for i in range(nt):
@@ -977,6 +977,7 @@ def filter_and_estimate(y: float, tc: np.ndarray, yf: np.ndarray, dyf: np.ndarra
             rls_reset(theta, P, theta0, rp[6], True)
         elif status == RLS_SOFTEN:
             rls_reset(theta, P, theta0, rp[6], False)
+        out[6] = trace(P)
     for i in range(yf.shape[0] - 1, 0, -1):
         yf[i] = yf[i - 1]
     yf[0] = yf_now
@@ -1086,6 +1087,18 @@ def adaptive_solve(theta: np.ndarray, na: int, d: int, tp: np.ndarray, yf: np.nd
     finish(u, J, u0, False, umin, umax, tp[1:], duf, out)
     out[4] = 0.0
     out[5] = 1.0
+
+
+@njit(cache=True)
+def fixed_step(y: float, yr: np.ndarray, u0: float, tc: np.ndarray, yf: np.ndarray, dyf: np.ndarray,
+               duf: np.ndarray, d: int, theta: np.ndarray, P: np.ndarray, theta0: np.ndarray, rp: np.ndarray,
+               N1: int, N2: int, rls_mode: bool, Mz: np.ndarray, z: np.ndarray, H11: float, Q: np.ndarray,
+               rowsum: np.ndarray, urs_hi: np.ndarray, urs_lo: np.ndarray, Qd: np.ndarray, dcurv: np.ndarray,
+               par: np.ndarray, ipar: np.ndarray, U: np.ndarray, out: np.ndarray) -> None:
+    """A whole step with a fixed model (no estimator): :func:`filter_and_estimate` then :func:`fixed_solve`."""
+    filter_and_estimate(y, tc, yf, dyf, duf, d, False, theta, P, theta0, rp, out)
+    fixed_solve(yf, duf, yr, N1, N2, u0, rls_mode, Mz, z, H11, Q, rowsum, urs_hi, urs_lo, Qd, dcurv, par, ipar, U,
+                tc, out)
 
 
 def warm() -> None:

@@ -373,6 +373,12 @@ class NewtonRaphson:
         self._no_pre = np.zeros((5, self.nu))
 
     @property
+    def kernel_args(self) -> tuple:
+        """``Q, rowsum, urs_hi, urs_lo, Qd, dcurv, par, ipar``: this instance as the kernels take it
+        (:func:`gpc_controller.kernels.nr_solve`)."""
+        return (self.Q, self._rowsum_a, self._urs_hi_a, self._urs_lo_a, self._Qd, self._dcurv_a, self._par, self._ipar)
+
+    @property
     def max_iter(self) -> int:
         """Iteration cap (settable)."""
         return self._max_iter
@@ -435,9 +441,10 @@ class NewtonRaphson:
                                                                       [float(v) for v in U_prev]))
             return NRResult(np.array(U, dtype=float), it, conv, phi)
         U = np.empty(self.nu)
-        it, conv, phi, status = kernels.nr_solve(
-            self.Q, np.asarray(c, dtype=float), np.asarray(U_unc, dtype=float), np.asarray(U_prev, dtype=float),
-            self._rowsum_a, self._urs_hi_a, self._urs_lo_a, self._Qd, self._dcurv_a, self._par, self._ipar, U)
+        Q, rowsum, urs_hi, urs_lo, Qd, dcurv, par, ipar = self.kernel_args
+        it, conv, phi, status = kernels.nr_solve(Q, np.asarray(c, dtype=float), np.asarray(U_unc, dtype=float),
+                                                 np.asarray(U_prev, dtype=float), rowsum, urs_hi, urs_lo, Qd, dcurv,
+                                                 par, ipar, U)
         if status != kernels.NR_OK:
             raise SolverError("Hessian is singular (zero pivot)")
         return NRResult(U, it, conv, phi)

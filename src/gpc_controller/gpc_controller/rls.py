@@ -114,13 +114,13 @@ class RLSEstimator:
         self._pack()
 
     def reset(self) -> None:
-        """Back to the prior with ``P = I / delta``."""
+        """Back to the prior with ``P = I / delta`` (in place)."""
         self.theta[:] = self.theta0
-        self.P = np.eye(self.n) / self.delta
+        self.P[:] = np.eye(self.n) / self.delta
 
     def soften(self) -> None:
-        """Keep theta but reset P to ``I / delta`` (when rounding destroyed its positive definiteness)."""
-        self.P = np.eye(self.n) / self.delta
+        """Keep theta but reset P to ``I / delta``, in place (when rounding destroyed its positive definiteness)."""
+        self.P[:] = np.eye(self.n) / self.delta
 
     @property
     def trace_P(self) -> float:
