@@ -9,9 +9,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gpc_controller.errors import ModelError
 
-class ModelError(ValueError):
-    """A CARIMA polynomial or dead time is unusable (empty, non-finite, negative delay)."""
+
+__all__ = ["CARIMAModel", "ModelError", "simulate_increments"]
 
 
 @dataclass(frozen=True)

@@ -21,21 +21,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from gpc_controller import kernels
-from gpc_controller.carima import CARIMAModel, ModelError
+from gpc_controller.carima import CARIMAModel
+from gpc_controller.errors import GPCConfigError, ModelError
 from gpc_controller.minimizers import (
-    CholeskyFactor, NewtonRaphson, SolverError, analytic_increments, difference_matrix, quadratic_in_u,
+    CholeskyFactor, NewtonRaphson, analytic_increments, difference_matrix, quadratic_in_u,
 )
 from gpc_controller.predictor import free_response_matrix, free_response_t, predictor_matrices, step_response_fast
 from gpc_controller.rls import RLSEstimator
+from gpc_controller.errors import SolverError
+
+__all__ = ["GPCConfig", "GPCConfigError", "GPCStep", "JointGPC", "MAX_HORIZON", "MODES", "QUIET_STEPS"]
 
 MODES = ("nr", "rls")
 MAX_HORIZON = 1000
 QUIET_STEPS = 20
 """Steps without an RLS update after which the estimate's matrices are precomputed (:meth:`JointGPC._quiet_model`)."""
-
-
-class GPCConfigError(ValueError):
-    """An invalid GPC configuration; the message names the settings and their values."""
 
 
 @dataclass(frozen=True)

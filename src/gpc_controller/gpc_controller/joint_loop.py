@@ -24,7 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gpc_controller.controller import GPCConfig, GPCConfigError, GPCStep, JointGPC
+from gpc_controller.controller import GPCConfig, GPCStep, JointGPC
+from gpc_controller.errors import CatchUpError, GPCConfigError
+
+__all__ = ["CatchUp", "CatchUpError", "CatchUpLimits", "JointLoop", "LoopStep"]
 from gpc_msgs_py.trajectory import ReferenceTrajectory
 
 NS_PER_S = 1_000_000_000
@@ -33,8 +36,6 @@ _PLAN_GROWTH = 1.1
 _PLAN_MAX_ROUNDS = 200
 
 
-class CatchUpError(GPCConfigError):
-    """Catch-up bounds that cannot plan a segment (not finite, or not > 0)."""
 
 
 @dataclass(frozen=True)

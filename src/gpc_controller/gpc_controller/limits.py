@@ -11,11 +11,9 @@ from __future__ import annotations
 
 from typing import Mapping, Protocol, Sequence, Union
 
-from gpc_controller.controller import GPCConfigError
+from gpc_controller.errors import EffortLimitError
 
-
-class EffortLimitError(GPCConfigError):
-    """A torque limit of a controller lies beyond its joint's actuator limit."""
+__all__ = ["EffortLimitError", "RobotLimits", "actuator_limits", "check_effort_limits", "load_robot_limits"]
 
 
 class _Robot(Protocol):

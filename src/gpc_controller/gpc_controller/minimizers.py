@@ -22,6 +22,7 @@ import numpy as np
 from scipy.linalg import lapack
 
 from gpc_controller import kernels
+from gpc_controller.errors import SolverError
 
 _getrf = lapack.dgetrf
 _getrs = lapack.dgetrs
@@ -32,8 +33,9 @@ _sqrt = math.sqrt
 _inf = math.inf
 
 
-class SolverError(ArithmeticError):
-    """A factorisation failed (singular or indefinite matrix)."""
+__all__ = ["CholeskyFactor", "NRResult", "NewtonRaphson", "SolverError", "analytic_increments", "barrier",
+           "barrier_grad", "barrier_hess_diag", "cholesky_floats", "cholesky_solve_floats", "difference_matrix",
+           "lubksb", "ludcmp", "quadratic_in_u"]
 
 
 class NRResult(NamedTuple):

@@ -20,10 +20,10 @@ import math
 import numpy as np
 
 from gpc_controller import kernels
+from gpc_controller.errors import RLSError
 
 
-class RLSError(ValueError):
-    """Invalid estimator settings or prior (e.g. the deadlocking zero prior)."""
+__all__ = ["RLSError", "RLSEstimator"]
 
 
 class RLSEstimator:
