@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 import pinocchio as pin
 
+from puma_sim import kernels
 from puma_sim.parameters import INTEGRATORS
 from puma_sim.robot import FLANGE_FRAME_NAME, RobotDescription, build_pinocchio_model, check_positions
 
@@ -130,8 +131,21 @@ class ArmSimulator:
     ``qd += dt * qdd(q, qd, tau); q += dt * qd`` (symplectic, one ABA per step); ``rk4`` is the classic
     fourth-order Runge-Kutta with ``tau`` held over the step (four ABA calls).
 
+    Two implementations of :meth:`step` sit behind this interface: the reference (Pinocchio's ``aba``
+    and numpy, :meth:`_step_reference`) and the compiled one (:func:`puma_sim.kernels.sim_step`, the
+    same equations in one numba call); they agree to rounding (``tests/test_sim_kernels.py``).
+
+    Parameters
+    ----------
+    compiled : bool or None
+        ``True``: the compiled step (raises :class:`puma_sim.kernels.UnsupportedModelError` for a
+        model with other than 1-DOF revolute joints); ``False``: the reference; ``None`` (default):
+        compiled when the model allows it.
+
     Attributes
     ----------
+    compiled : bool
+        Whether :meth:`step` runs the compiled kernel.
     saturation_counts : numpy.ndarray of int
         Per joint, the number of steps whose command exceeded ``tau_max`` and was saturated at it.
     saturated_last_step : bool
@@ -148,7 +162,7 @@ class ArmSimulator:
 
     def __init__(self, dynamics: ArmDynamics, *, dt_s: float = 1e-3, q0_rad: Sequence[float],
                  qd0_rad: Sequence[float] | None = None, integrator: str = "semi_implicit_euler",
-                 measurement: MeasurementModel | None = None) -> None:
+                 measurement: MeasurementModel | None = None, compiled: bool | None = None) -> None:
         if not (math.isfinite(dt_s) and 0.0 < dt_s <= 1.0):
             raise ValueError(f"dt_s={dt_s!r} must be in (0, 1] s")
         if integrator not in INTEGRATORS:
@@ -180,11 +194,41 @@ class ArmSimulator:
         self._flags = np.zeros(self.nq, dtype=bool)
         self._euler = integrator == "semi_implicit_euler"
         self.step_index = 0
-        self.saturation_counts = np.zeros(self.nq, dtype=np.int64)
         self.saturated_last_step = False
         self.last_saturated_command_nm = np.zeros(self.nq)
-        self.velocity_limit_counts = np.zeros(self.nq, dtype=np.int64)
+        self._packed: np.ndarray | None = None
+        if compiled is not False:
+            try:
+                self._packed = kernels.pack_model(
+                    self._model, tau_max=self._tau_max, qd_max=self._qd_max, q_min=self._q_min, q_max=self._q_max,
+                    viscous=dynamics._viscous, coulomb_pos=dynamics._c_pos, coulomb_neg=dynamics._c_neg,
+                    inv_eps=dynamics._inv_eps, friction=self._friction, dt_s=self.dt_s, rk4=not self._euler)
+            except kernels.UnsupportedModelError:
+                if compiled:
+                    raise
+        self.compiled = self._packed is not None
+        if self._packed is not None:
+            self._q, self._qd = self._packed[kernels.R_Q], self._packed[kernels.R_QD]
+            self.step = self._step_compiled  # type: ignore[method-assign]
+        else:
+            self._q, self._qd = np.zeros(self.nq), np.zeros(self.nq)
+            self._saturation_counts = np.zeros(self.nq, dtype=np.int64)
+            self._velocity_limit_counts = np.zeros(self.nq, dtype=np.int64)
         self.reset()
+
+    @property
+    def saturation_counts(self) -> np.ndarray:
+        """Per joint, the steps whose command was saturated at ``tau_max`` (a copy)."""
+        if self._packed is not None:
+            return self._packed[kernels.R_SATURATIONS].astype(np.int64)
+        return self._saturation_counts.copy()
+
+    @property
+    def velocity_limit_counts(self) -> np.ndarray:
+        """Per joint, the steps that ended above ``qd_max`` (a copy)."""
+        if self._packed is not None:
+            return self._packed[kernels.R_VELOCITY_LIMITS].astype(np.int64)
+        return self._velocity_limit_counts.copy()
 
     @property
     def t_ns(self) -> int:
@@ -206,8 +250,8 @@ class ArmSimulator:
         if q0_rad is not None:
             self._q0 = check_positions(self.dynamics.robot, q0_rad, "q0_rad").copy()
             self._qd0 = np.zeros(self.nq)
-        self._q = self._q0.copy()
-        self._qd = self._qd0.copy()
+        self._q[:] = self._q0
+        self._qd[:] = self._qd0
         self.last_tau_applied_nm = np.zeros(self.nq)
         self.beyond_limits = False
         self._meas_step = -1
@@ -225,13 +269,38 @@ class ArmSimulator:
 
         The saturation is the drive's current limit: a command beyond it is applied at the limit and
         counted (``saturation_counts``), never refused. The node and the offline engine both step
-        through here, so they saturate alike.
+        through here, so they saturate alike. Runs :meth:`_step_reference`, or the compiled kernel
+        when :attr:`compiled` is set (same arguments, results and errors).
 
         Raises
         ------
         ValueError
-            A NaN command (the state is left unchanged). An infinite one saturates.
+            A NaN command (the state is left unchanged), or not one value per joint. An infinite one
+            saturates.
         """
+        return self._step_reference(tau_cmd_nm)
+
+    def _step_compiled(self, tau_cmd_nm: Sequence[float] | np.ndarray) -> np.ndarray:
+        cmd = tau_cmd_nm
+        if type(cmd) is not np.ndarray or cmd.dtype != np.float64 or cmd.shape != self._q.shape:
+            cmd = np.ascontiguousarray(cmd, dtype=float)
+            if cmd.shape != self._q.shape:
+                raise ValueError(f"tau_cmd_nm has shape {cmd.shape}, expected ({self.nq},)")
+        applied = np.empty(self.nq)
+        code = kernels.sim_step(self._packed, cmd, applied)
+        if code & kernels.STEP_NAN:
+            raise ValueError(f"tau_cmd_nm={cmd.tolist()} contains NaN")
+        saturated = (code & kernels.STEP_SATURATED) != 0
+        if saturated:
+            self.last_saturated_command_nm = np.array(cmd, dtype=float)
+        self.saturated_last_step = saturated
+        self.beyond_limits = (code & kernels.STEP_BEYOND_LIMITS) != 0
+        self.step_index += 1
+        self.last_tau_applied_nm = applied
+        return applied
+
+    def _step_reference(self, tau_cmd_nm: Sequence[float] | np.ndarray) -> np.ndarray:
+        """:meth:`step` with Pinocchio's ABA and numpy (the reference the compiled kernel is tested against)."""
         cmd = tau_cmd_nm if type(tau_cmd_nm) is np.ndarray else np.asarray(tau_cmd_nm, dtype=float)
         tau, flags, tmp = self._tau, self._flags, self._tmp
         np.minimum(cmd, self._tau_max, out=tau)
@@ -241,7 +310,7 @@ class ArmSimulator:
         if saturated:
             if np.isnan(tau).any():
                 raise ValueError(f"tau_cmd_nm={cmd.tolist()} contains NaN")
-            self.saturation_counts += flags
+            self._saturation_counts += flags
             self.last_saturated_command_nm = np.array(cmd, dtype=float)
         self.saturated_last_step = saturated
         dt = self.dt_s
@@ -264,7 +333,7 @@ class ArmSimulator:
         np.abs(qd, out=tmp)
         np.greater(tmp, self._qd_max, out=flags)
         if flags.any():
-            self.velocity_limit_counts += flags
+            self._velocity_limit_counts += flags
             self.beyond_limits = True
         else:
             self.beyond_limits = bool(np.any(q < self._q_min) or np.any(q > self._q_max))

@@ -80,8 +80,11 @@ def robot_from_parameters(values: Mapping[str, Any]) -> RobotDescription:
     return robot
 
 
-def simulator_from_parameters(values: Mapping[str, Any]) -> ArmSimulator:
+def simulator_from_parameters(values: Mapping[str, Any], *, compiled: bool | None = None) -> ArmSimulator:
     """The :class:`ArmSimulator` for the node parameters ``values`` (missing keys take the defaults).
+
+    ``compiled`` selects the step's implementation (:class:`ArmSimulator`): the default, the compiled
+    kernel whenever the arm allows it, is what the node and the offline engine both run.
 
     Raises
     ------
@@ -116,6 +119,7 @@ def simulator_from_parameters(values: Mapping[str, Any]) -> ArmSimulator:
             raise SimParameterError(f"measurement: {exc}") from None
     dynamics = ArmDynamics(robot, armature=bool(v("armature")), friction=bool(v("friction")))
     try:
-        return ArmSimulator(dynamics, dt_s=float(v("dt")), q0_rad=q0, integrator=integrator, measurement=measurement)
+        return ArmSimulator(dynamics, dt_s=float(v("dt")), q0_rad=q0, integrator=integrator, measurement=measurement,
+                            compiled=compiled)
     except ValueError as exc:
         raise SimParameterError(str(exc)) from None
