@@ -24,12 +24,16 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from gpc_bringup.params_file import ParamFileError, load_param_file, node_parameters
+from gpc_bringup.params_file import load_param_file, node_parameters
 from gpc_bringup.rundata import RunData
 from gpc_controller.controller import GPCConfig
 from gpc_msgs_py.contract import JOINT_NAMES, SIM_NODE, TRAJECTORY_NODE, controller_node  # noqa: F401
 from gpc_msgs_py.status import STATUS_FIELDS
 from gpc_msgs_py.trajectory import ReferenceTrajectory
+
+
+_STATUS_BLOCK_STATES = 1024
+"""States whose controller status values are gathered before they are stored in the status array."""
 
 
 class OfflineError(ValueError):
@@ -84,12 +88,6 @@ def load_experiment(config: str | Path | Sequence[str | Path],
         else:
             raise OfflineError(f"override for unknown node {node!r}")
     return params
-
-
-def _require(params: Mapping[str, Any], key: str, node: str) -> Any:
-    if key not in params:
-        raise ParamFileError(f"{node}: parameter {key!r} is missing")
-    return params[key]
 
 
 def gpc_config_from_parameters(params: Mapping[str, Any], *, mode: str | None = None) -> GPCConfig:
@@ -166,10 +164,17 @@ def run_offline(
     qd = np.zeros((n_steps + 1, n))
     tau = np.zeros((n_steps + 1, n))
     q_true = np.zeros((n_steps + 1, n)) if sim.measurement is not None else None
-    status = {j: np.zeros((n_steps, 9)) for j in joints}
+    # status[k, i] = (J, iterations, converged, solve_time_us, u, du, fallback, reference, error) of
+    # joint i at state k; gathered in a list and stored a block of states at a time.
+    status = np.zeros((n_steps, n, 9))
+    values: list[float] = []
+    block = _STATUS_BLOCK_STATES * n * 9
+    filled = 0
     cmd = np.zeros(n)
     if reset_at_step is not None and not 0 <= reset_at_step <= n_steps:
         raise OfflineError(f"reset_at_step={reset_at_step} must be within the run's steps 0..{n_steps}")
+    loops = list(zip(range(n), controllers))
+    extend = values.extend
     wall0 = time.perf_counter()
     for k in range(n_steps + 1):
         if k == reset_at_step:
@@ -188,21 +193,21 @@ def run_offline(
         if k == n_steps:
             tau[k] = tau[k - 1] if k else 0.0
             break
-        for i, ctrl in enumerate(controllers):
-            answer = ctrl.step(stamp, float(q_m[i]), float(qd_m[i]), float(sim.last_tau_applied_nm[i]))
+        ys, vs, efforts = q_m.tolist(), qd_m.tolist(), sim.last_tau_applied_nm.tolist()
+        for i, ctrl in loops:
+            answer = ctrl.step(stamp, ys[i], vs[i], efforts[i])
             step = answer.result
-            cmd[i] = step.u_nm
-            row = status[joints[i]][k]
-            row[0] = step.J
-            row[1] = step.iterations
-            row[2] = step.converged
-            row[3] = step.solve_time_us
-            row[4] = step.u_nm
-            row[5] = step.du_nm
-            row[6] = step.fallback
-            row[7] = answer.reference_rad
-            row[8] = answer.error_rad
+            u = step.u_nm
+            cmd[i] = u
+            extend((step.J, step.iterations, step.converged, step.solve_time_us, u, step.du_nm, step.fallback,
+                    answer.reference_rad, answer.error_rad))
+        if len(values) == block:
+            status[filled:filled + _STATUS_BLOCK_STATES] = np.fromiter(values, float, block).reshape(-1, n, 9)
+            filled += _STATUS_BLOCK_STATES
+            values.clear()
         tau[k] = safety.step(sim, cmd)
+    if values:
+        status[filled:] = np.fromiter(values, float, len(values)).reshape(-1, n, 9)
     wall_s = time.perf_counter() - wall0
     t_s = t_ns * 1e-9
     q_ref = np.zeros_like(q)
@@ -214,11 +219,11 @@ def run_offline(
     status_out: dict[str, dict[str, np.ndarray]] = {}
     mode_code = 0.0 if mode == "nr" else 1.0
     for i, j in enumerate(joints):
-        s = status[j]
+        s = status[:, i]
         fields = {name: np.full(n_steps, np.nan) for name in STATUS_FIELDS}
-        fields.update(mode=np.full(n_steps, mode_code), J=s[:, 0], iterations=s[:, 1], converged=s[:, 2],
-                      solve_time_us=s[:, 3], u=s[:, 4], du=s[:, 5], fallback=s[:, 6],
-                      reference=s[:, 7], error=s[:, 8])
+        fields.update(mode=np.full(n_steps, mode_code), J=s[:, 0].copy(), iterations=s[:, 1].copy(),
+                      converged=s[:, 2].copy(), solve_time_us=s[:, 3].copy(), u=s[:, 4].copy(), du=s[:, 5].copy(),
+                      fallback=s[:, 6].copy(), reference=s[:, 7].copy(), error=s[:, 8].copy())
         fields["t_s"] = t_s[:-1]
         status_out[j] = fields
     robot = sim.dynamics.robot

@@ -210,6 +210,8 @@ class ArmSimulator:
         if self._packed is not None:
             self._q, self._qd = self._packed[kernels.R_Q], self._packed[kernels.R_QD]
             self.step = self._step_compiled  # type: ignore[method-assign]
+            # Load (or compile) the kernel now, on a scratch copy, not at the first step of a run.
+            kernels.sim_step(self._packed.copy(), np.zeros(self.nq), np.empty(self.nq))
         else:
             self._q, self._qd = np.zeros(self.nq), np.zeros(self.nq)
             self._saturation_counts = np.zeros(self.nq, dtype=np.int64)
