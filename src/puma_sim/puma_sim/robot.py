@@ -9,6 +9,7 @@ about ``z_(i-1)``. Link i's inertial data are given in frame i.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -237,10 +238,20 @@ def load_robot(path: str | Path | None = None, *, payload_mass_kg: float | None 
     except OSError as exc:
         raise RobotModelError(f"robot file {str(p)!r} cannot be read: {exc.strerror}") from None
     try:
-        data = yaml.safe_load(text)
+        data = _parse_yaml(text)
     except yaml.YAMLError as exc:
         raise RobotModelError(f"robot file {str(p)!r} is not valid YAML: {exc}") from None
     return parse_robot(data, payload_mass_kg=payload_mass_kg)
+
+
+@functools.lru_cache(maxsize=8)
+def _parse_yaml(text: str) -> Any:
+    """``yaml.safe_load(text)`` through libyaml when PyYAML has it; the same text is parsed once.
+
+    The stack reads the robot file many times at start-up (simulator, controllers' limits, planner);
+    :func:`parse_robot` does not modify the document, so one parse serves them all.
+    """
+    return yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
 
 
 def dh_transform(row: DHRow, theta_rad: float) -> np.ndarray:
