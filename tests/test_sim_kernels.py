@@ -54,14 +54,17 @@ def _pair(robot: RobotDescription, q0: np.ndarray, qd0: np.ndarray, **options) -
             ArmSimulator(dyn, q0_rad=q0, qd0_rad=qd0, compiled=False, **options))
 
 
+def _packed(robot: RobotDescription, dyn: ArmDynamics) -> np.ndarray:
+    return kernels.pack_model(
+        dyn.model, tau_max=robot.tau_max_nm, qd_max=robot.qd_max_rad_s, q_min=robot.q_min_rad, q_max=robot.q_max_rad,
+        viscous=robot.viscous_nm_s_rad, coulomb_pos=robot.coulomb_pos_nm, coulomb_neg=robot.coulomb_neg_nm,
+        inv_eps=100.0, friction=False, dt_s=1e-3, rk4=False)
+
+
 @pytest.mark.parametrize("armature", [True, False])
 def test_aba_matches_pinocchio(robot: RobotDescription, armature: bool) -> None:
     dyn = ArmDynamics(robot, armature=armature)
-    sim = ArmSimulator(dyn, q0_rad=np.clip(np.zeros(robot.nq), robot.q_min_rad, robot.q_max_rad))
-    packed = kernels.pack_model(
-        dyn.model, tau_max=robot.tau_max_nm, qd_max=robot.qd_max_rad_s, q_min=robot.q_min_rad, q_max=robot.q_max_rad,
-        viscous=robot.viscous_nm_s_rad, coulomb_pos=robot.coulomb_pos_nm, coulomb_neg=robot.coulomb_neg_nm,
-        inv_eps=100.0, friction=False, dt_s=sim.dt_s, rk4=False)
+    packed = _packed(robot, dyn)
     rng = np.random.default_rng(7)
     qdd = np.empty(robot.nq)
     for _ in range(40):
@@ -70,6 +73,49 @@ def test_aba_matches_pinocchio(robot: RobotDescription, armature: bool) -> None:
         expected = pin.aba(dyn.model, dyn.data, q, qd, tau)
         kernels.aba(packed, q, qd, tau, qdd)
         assert_allclose(qdd, expected, rtol=RTOL, atol=RTOL * float(np.max(np.abs(expected))))
+
+
+@pytest.mark.parametrize("payload", [5.0, 0.0])
+@pytest.mark.parametrize("armature", [True, False])
+def test_chain_from_dh_is_the_pinocchio_model(payload: float, armature: bool) -> None:
+    robot = load_robot(payload_mass_kg=payload)
+    by_dh = kernels.chain_from_dh(robot, armature=armature)
+    by_pin = kernels.chain_from_pinocchio(ArmDynamics(robot, armature=armature).model)
+    for field in ("rotation", "position", "axis", "parent", "armature", "gravity"):
+        assert_array_equal(getattr(by_dh, field), getattr(by_pin, field), err_msg=field)
+    assert_allclose(by_dh.inertia, by_pin.inertia, rtol=0, atol=RTOL * float(np.max(np.abs(by_pin.inertia))))
+
+
+def test_rnea_mass_matrix_and_gravity_match_pinocchio(robot: RobotDescription) -> None:
+    dyn = ArmDynamics(robot, armature=True)
+    sim = ArmSimulator(dyn, q0_rad=np.clip(np.zeros(robot.nq), robot.q_min_rad, robot.q_max_rad), compiled=True)
+    ref = ArmSimulator(dyn, q0_rad=np.clip(np.zeros(robot.nq), robot.q_min_rad, robot.q_max_rad), compiled=False)
+    rng = np.random.default_rng(5)
+    tau = np.empty(robot.nq)
+    for _ in range(20):
+        q, qd = _random_state(robot, rng)
+        qdd = rng.uniform(-5.0, 5.0, robot.nq)
+        kernels.rnea(_packed(robot, dyn), q, qd, qdd, tau)
+        expected = pin.rnea(dyn.model, dyn.data, q, qd, qdd)
+        assert_allclose(tau, expected, rtol=RTOL, atol=RTOL * float(np.max(np.abs(expected))))
+        m, m_ref = sim.mass_matrix(q), ref.mass_matrix(q)
+        assert_array_equal(m, m.T)
+        assert_allclose(m, m_ref, rtol=RTOL, atol=RTOL * float(np.max(np.abs(m_ref))))
+        g, g_ref = sim.gravity_torque(q), ref.gravity_torque(q)
+        assert_allclose(g, g_ref, rtol=RTOL, atol=RTOL * float(np.max(np.abs(g_ref))))
+
+
+def test_a_compiled_dh_simulator_runs_without_pinocchio() -> None:
+    code = ("import sys, numpy as np\n"
+            "from puma_sim.setup_from_parameters import simulator_from_parameters\n"
+            "from puma_sim.safety import SafetyLayer\n"
+            "sim = simulator_from_parameters({})\n"
+            "safety = SafetyLayer(sim)\n"
+            "safety.brake.apply(sim, np.zeros(6), range(6), sim.q_rad)\n"
+            "safety.step(sim, sim.gravity_torque(sim.q_rad))\n"
+            "assert sim.compiled and 'pinocchio' not in sys.modules, sorted(m for m in sys.modules if 'pin' in m)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
 
 
 def test_aba_matches_pinocchio_on_a_random_branched_tree() -> None:

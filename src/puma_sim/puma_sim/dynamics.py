@@ -9,11 +9,11 @@ with ``tau_f`` the joint-side friction of :meth:`ArmDynamics.friction_torque` (o
 """
 from __future__ import annotations
 
+import functools
 import math
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
-import pinocchio as pin
 
 from puma_sim import kernels
 from puma_sim.parameters import INTEGRATORS
@@ -51,25 +51,43 @@ class ArmDynamics:
         self.friction = bool(friction)
         self.coulomb_smoothing_rad_s = float(coulomb_smoothing_rad_s)
         if robot.urdf:
-            from puma_sim.urdf import build_model_for_robot
-
-            self.model = build_model_for_robot(robot, robot.urdf, armature=armature)
-        else:
-            self.model = build_pinocchio_model(robot, armature=armature)
-        self.data = self.model.createData()
-        self.flange_frame_id = self.model.getFrameId(FLANGE_FRAME_NAME)
+            _ = self.model  # a URDF arm is checked by building its model now
         self._viscous = np.asarray(robot.viscous_nm_s_rad, dtype=float)
         self._c_pos = np.asarray(robot.coulomb_pos_nm, dtype=float)
         self._c_neg = np.asarray(robot.coulomb_neg_nm, dtype=float)
         self._inv_eps = 1.0 / self.coulomb_smoothing_rad_s
 
+    @functools.cached_property
+    def model(self) -> Any:
+        """The Pinocchio model (built, and Pinocchio imported, on first use: the compiled simulator of a
+        DH-table arm does not need it)."""
+        if self.robot.urdf:
+            from puma_sim.urdf import build_model_for_robot
+
+            return build_model_for_robot(self.robot, self.robot.urdf, armature=self.armature)
+        return build_pinocchio_model(self.robot, armature=self.armature)
+
+    @functools.cached_property
+    def data(self) -> Any:
+        """The Pinocchio data of :attr:`model`."""
+        return self.model.createData()
+
+    @functools.cached_property
+    def flange_frame_id(self) -> int:
+        """Index of the flange frame in :attr:`model`."""
+        return int(self.model.getFrameId(FLANGE_FRAME_NAME))
+
     def mass_matrix(self, q_rad: Sequence[float]) -> np.ndarray:
         """Joint-space inertia ``M(q)`` (armature included if enabled), symmetric."""
+        import pinocchio as pin
+
         m = pin.crba(self.model, self.data, np.asarray(q_rad, dtype=float))
         return np.triu(m) + np.triu(m, 1).T
 
     def gravity_torque(self, q_rad: Sequence[float]) -> np.ndarray:
         """Generalised gravity ``g(q) = dV/dq``: the torque that holds the arm still at ``q``."""
+        import pinocchio as pin
+
         return pin.computeGeneralizedGravity(self.model, self.data, np.asarray(q_rad, dtype=float)).copy()
 
     def friction_torque(self, qd_rad_s: Sequence[float]) -> np.ndarray:
@@ -89,6 +107,8 @@ class ArmDynamics:
 
     def forward_dynamics(self, q_rad: Sequence[float], qd_rad_s: Sequence[float], tau_nm: Sequence[float]) -> np.ndarray:
         """Joint accelerations ``qdd`` for applied torque ``tau`` (ABA, friction subtracted)."""
+        import pinocchio as pin
+
         q = np.asarray(q_rad, dtype=float)
         qd = np.asarray(qd_rad_s, dtype=float)
         tau = np.asarray(tau_nm, dtype=float)
@@ -98,6 +118,8 @@ class ArmDynamics:
 
     def inverse_dynamics(self, q_rad: Sequence[float], qd_rad_s: Sequence[float], qdd_rad_s2: Sequence[float]) -> np.ndarray:
         """Torque that produces ``qdd`` at ``(q, qd)`` (RNEA, plus friction if enabled)."""
+        import pinocchio as pin
+
         qd = np.asarray(qd_rad_s, dtype=float)
         tau = pin.rnea(self.model, self.data, np.asarray(q_rad, dtype=float), qd, np.asarray(qdd_rad_s2, dtype=float)).copy()
         if self.friction:
@@ -106,6 +128,8 @@ class ArmDynamics:
 
     def flange_pose(self, q_rad: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
         """Rotation (3x3) and position (m) of the flange (DH frame n, or the URDF's tip) in the base frame."""
+        import pinocchio as pin
+
         pin.forwardKinematics(self.model, self.data, np.asarray(q_rad, dtype=float))
         pose = pin.updateFramePlacement(self.model, self.data, self.flange_frame_id)
         return pose.rotation.copy(), pose.translation.copy()
@@ -116,6 +140,8 @@ class ArmDynamics:
 
     def potential_energy(self, q_rad: Sequence[float]) -> float:
         """Gravitational potential energy (J), zero at base height."""
+        import pinocchio as pin
+
         return float(pin.computePotentialEnergy(self.model, self.data, np.asarray(q_rad, dtype=float)))
 
     def kinetic_energy(self, q_rad: Sequence[float], qd_rad_s: Sequence[float]) -> float:
@@ -186,8 +212,6 @@ class ArmSimulator:
         self._q_min = np.asarray(robot.q_min_rad, dtype=float).copy()
         self._q_max = np.asarray(robot.q_max_rad, dtype=float).copy()
         self.beyond_limits = False
-        self._model = dynamics.model
-        self._data = dynamics.data
         self._friction = dynamics.friction
         self._tau = np.zeros(self.nq)
         self._tmp = np.zeros(self.nq)
@@ -199,8 +223,10 @@ class ArmSimulator:
         self._packed: np.ndarray | None = None
         if compiled is not False:
             try:
-                self._packed = kernels.pack_model(
-                    self._model, tau_max=self._tau_max, qd_max=self._qd_max, q_min=self._q_min, q_max=self._q_max,
+                chain = (kernels.chain_from_dh(robot, armature=dynamics.armature) if not robot.urdf
+                         else kernels.chain_from_pinocchio(dynamics.model))
+                self._packed = kernels.pack_chain(
+                    chain, tau_max=self._tau_max, qd_max=self._qd_max, q_min=self._q_min, q_max=self._q_max,
                     viscous=dynamics._viscous, coulomb_pos=dynamics._c_pos, coulomb_neg=dynamics._c_neg,
                     inv_eps=dynamics._inv_eps, friction=self._friction, dt_s=self.dt_s, rk4=not self._euler)
             except kernels.UnsupportedModelError:
@@ -210,8 +236,9 @@ class ArmSimulator:
         if self._packed is not None:
             self._q, self._qd = self._packed[kernels.R_Q], self._packed[kernels.R_QD]
             self.step = self._step_compiled  # type: ignore[method-assign]
-            # Load (or compile) the kernel now, on a scratch copy, not at the first step of a run.
+            # Load (or compile) the kernels now, on a scratch copy, not at the first step of a run.
             kernels.sim_step(self._packed.copy(), np.zeros(self.nq), np.empty(self.nq))
+            kernels.rnea(self._packed, self._q0, self._qd0, self._qd0, np.empty(self.nq))
         else:
             self._q, self._qd = np.zeros(self.nq), np.zeros(self.nq)
             self._saturation_counts = np.zeros(self.nq, dtype=np.int64)
@@ -261,10 +288,38 @@ class ArmSimulator:
         if self.measurement is not None:
             self.measurement.reset()
 
+    def mass_matrix(self, q_rad: Sequence[float]) -> np.ndarray:
+        """``M(q)`` of the simulated arm, armature included if enabled (:meth:`ArmDynamics.mass_matrix`,
+        or the compiled RNEA's columns ``M e_j = ID(q, 0, e_j) - g(q)``), symmetric."""
+        if self._packed is None:
+            return self.dynamics.mass_matrix(q_rad)
+        q = np.ascontiguousarray(q_rad, dtype=float)
+        zero = np.zeros(self.nq)
+        g, col = np.empty(self.nq), np.empty(self.nq)
+        kernels.rnea(self._packed, q, zero, zero, g)
+        m = np.empty((self.nq, self.nq))
+        for j in range(self.nq):
+            e = np.zeros(self.nq)
+            e[j] = 1.0
+            kernels.rnea(self._packed, q, zero, e, col)
+            m[:, j] = col - g
+        return np.triu(m) + np.triu(m, 1).T
+
+    def gravity_torque(self, q_rad: Sequence[float]) -> np.ndarray:
+        """``g(q)`` of the simulated arm (:meth:`ArmDynamics.gravity_torque`, or the compiled RNEA)."""
+        if self._packed is None:
+            return self.dynamics.gravity_torque(q_rad)
+        q = np.ascontiguousarray(q_rad, dtype=float)
+        zero, g = np.zeros(self.nq), np.empty(self.nq)
+        kernels.rnea(self._packed, q, zero, zero, g)
+        return g
+
     def _qdd(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        import pinocchio as pin
+
         if self._friction:
             tau = tau - self.dynamics.friction_torque(qd)
-        return pin.aba(self._model, self._data, q, qd, tau)
+        return pin.aba(self.dynamics.model, self.dynamics.data, q, qd, tau)
 
     def step(self, tau_cmd_nm: Sequence[float] | np.ndarray) -> np.ndarray:
         """Saturate ``tau_cmd_nm`` at +-tau_max, integrate one ``dt`` and return the applied torque.

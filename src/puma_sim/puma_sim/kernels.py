@@ -18,6 +18,7 @@ integrator (semi-implicit Euler or RK4, friction optional) and the limit check, 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -74,10 +75,37 @@ def spatial_inertia(mass: float, com: np.ndarray, inertia_com: np.ndarray) -> np
     return out
 
 
-def pack_model(model: Any, *, tau_max: np.ndarray, qd_max: np.ndarray, q_min: np.ndarray, q_max: np.ndarray,
-               viscous: np.ndarray, coulomb_pos: np.ndarray, coulomb_neg: np.ndarray, inv_eps: float,
-               friction: bool, dt_s: float, rk4: bool) -> np.ndarray:
-    """The constants of a Pinocchio model of revolute joints, and a zero state, as one ``(N_ROWS, nq)`` array.
+@dataclass(frozen=True)
+class Chain:
+    """A tree of revolute joints in tree order (parents first), as the kernels take it.
+
+    Attributes
+    ----------
+    rotation, position : numpy.ndarray
+        ``(nq, 3, 3)`` and ``(nq, 3)``: each joint's placement in its parent joint's frame.
+    axis : numpy.ndarray
+        ``(nq, 3)`` unit rotation axes, in the joint frames.
+    parent : numpy.ndarray
+        ``(nq,)`` parent joint index, -1 for the base.
+    inertia : numpy.ndarray
+        ``(nq, 6, 6)`` spatial inertia of the body each joint moves, in its frame.
+    armature : numpy.ndarray
+        ``(nq,)`` drive-train inertia ``G^2 Jm`` added on the joint axis.
+    gravity : numpy.ndarray
+        ``(3,)`` gravity acceleration in the base frame.
+    """
+
+    rotation: np.ndarray
+    position: np.ndarray
+    axis: np.ndarray
+    parent: np.ndarray
+    inertia: np.ndarray
+    armature: np.ndarray
+    gravity: np.ndarray
+
+
+def chain_from_pinocchio(model: Any) -> Chain:
+    """The :class:`Chain` of a Pinocchio model (joint placements, axes, inertias, armature, gravity).
 
     Raises
     ------
@@ -88,27 +116,75 @@ def pack_model(model: Any, *, tau_max: np.ndarray, qd_max: np.ndarray, q_min: np
     if nq != int(model.nv) or int(model.njoints) != nq + 1:
         raise UnsupportedModelError(f"model {model.name!r} has nq={model.nq}, nv={model.nv}, {model.njoints - 1} joints; "
                                     "the compiled kernels take 1-DOF revolute joints only")
-    packed = np.zeros((N_ROWS, nq))
+    rotation, position, axis = np.zeros((nq, 3, 3)), np.zeros((nq, 3)), np.zeros((nq, 3))
+    parent, inertia = np.zeros(nq, dtype=int), np.zeros((nq, 6, 6))
     for j in range(1, model.njoints):
         joint = model.joints[j]
         kind = joint.shortname()
         if kind in _AXES:
-            axis = np.array(_AXES[kind])
+            axis[j - 1] = _AXES[kind]
         elif kind == "JointModelRevoluteUnaligned":
-            axis = np.asarray(joint.extract().axis, dtype=float)
+            axis[j - 1] = np.asarray(joint.extract().axis, dtype=float)
         else:
             raise UnsupportedModelError(f"joint {model.names[j]!r} is a {kind}; the compiled kernels take revolute joints only")
         if joint.idx_q != j - 1 or joint.idx_v != j - 1 or not 0 <= model.parents[j] < j:
             raise UnsupportedModelError(f"joint {model.names[j]!r} is not in tree order")
-        col = j - 1
         placement = model.jointPlacements[j]
-        packed[R_ROT:R_ROT + 9, col] = np.asarray(placement.rotation).ravel()
-        packed[R_POS:R_POS + 3, col] = placement.translation
-        packed[R_AXIS:R_AXIS + 3, col] = axis
-        packed[R_PARENT, col] = model.parents[j] - 1
-        inertia = model.inertias[j]
-        packed[R_INERTIA:R_INERTIA + 36, col] = spatial_inertia(inertia.mass, inertia.lever, inertia.inertia).ravel()
-    packed[R_ARMATURE] = model.armature
+        rotation[j - 1] = placement.rotation
+        position[j - 1] = placement.translation
+        parent[j - 1] = model.parents[j] - 1
+        body = model.inertias[j]
+        inertia[j - 1] = spatial_inertia(body.mass, body.lever, body.inertia)
+    return Chain(rotation, position, axis, parent, inertia, np.array(model.armature, dtype=float),
+                 np.array(model.gravity.linear, dtype=float))
+
+
+def chain_from_dh(robot: Any, *, armature: bool = True) -> Chain:
+    """The :class:`Chain` of a standard-DH arm, as :func:`puma_sim.robot.build_pinocchio_model` builds it.
+
+    Joint i turns about z of frame i-1, placed at ``X_(i-1) = dh_transform(row_(i-1), 0)`` in joint
+    i-1's frame; link i's inertia (frame i, the payload's point mass added to the last link) is moved
+    into joint i's frame through ``X_i``: ``c' = R c + p``, ``I' = R I R'``. No Pinocchio.
+    """
+    from puma_sim.robot import dh_transform
+
+    nq = robot.nq
+    rotation, position = np.zeros((nq, 3, 3)), np.zeros((nq, 3))
+    rotation[0] = np.eye(3)
+    inertia = np.zeros((nq, 6, 6))
+    for i, (row, link) in enumerate(zip(robot.dh, robot.links)):
+        x = dh_transform(row, 0.0)
+        r, p = x[:3, :3], x[:3, 3]
+        if i + 1 < nq:
+            rotation[i + 1], position[i + 1] = r, p
+        mass, com, inertia_com = link.mass_kg, np.asarray(link.com_m, dtype=float), np.asarray(link.inertia_kgm2, dtype=float)
+        if i == nq - 1 and robot.payload_mass_kg > 0.0:
+            # parallel-axis sum of the link and the payload's point mass, about their joint COM
+            m_p, c_p = robot.payload_mass_kg, np.asarray(robot.payload_com_m, dtype=float)
+            total = mass + m_p
+            d = com - c_p
+            inertia_com = inertia_com - (mass * m_p / total) * (_skew(d) @ _skew(d))
+            com = (mass / total) * com + (m_p / total) * c_p
+            mass = total
+        inertia[i] = spatial_inertia(mass, r @ com + p, r @ inertia_com @ r.T)
+    arm = np.asarray(robot.armature_kgm2 if armature else np.zeros(nq), dtype=float).copy()
+    return Chain(rotation, position, np.tile([0.0, 0.0, 1.0], (nq, 1)), np.arange(nq) - 1, inertia, arm,
+                 np.array([0.0, 0.0, -robot.gravity_m_s2]))
+
+
+def pack_chain(chain: Chain, *, tau_max: np.ndarray, qd_max: np.ndarray, q_min: np.ndarray, q_max: np.ndarray,
+               viscous: np.ndarray, coulomb_pos: np.ndarray, coulomb_neg: np.ndarray, inv_eps: float,
+               friction: bool, dt_s: float, rk4: bool) -> np.ndarray:
+    """The constants of ``chain``, the limits and the integrator's settings, and a zero state, as one
+    ``(N_ROWS, nq)`` array (the layout ``R_*`` above)."""
+    nq = chain.axis.shape[0]
+    packed = np.zeros((N_ROWS, nq))
+    packed[R_ROT:R_ROT + 9] = chain.rotation.reshape(nq, 9).T
+    packed[R_POS:R_POS + 3] = chain.position.T
+    packed[R_AXIS:R_AXIS + 3] = chain.axis.T
+    packed[R_PARENT] = chain.parent
+    packed[R_INERTIA:R_INERTIA + 36] = chain.inertia.reshape(nq, 36).T
+    packed[R_ARMATURE] = chain.armature
     packed[R_VISCOUS] = viscous
     packed[R_COULOMB_POS] = coulomb_pos
     packed[R_COULOMB_NEG] = coulomb_neg
@@ -120,9 +196,13 @@ def pack_model(model: Any, *, tau_max: np.ndarray, qd_max: np.ndarray, q_min: np
     packed[R_INV_EPS, 0] = inv_eps
     packed[R_FRICTION, 0] = 1.0 if friction else 0.0
     packed[R_RK4, 0] = 1.0 if rk4 else 0.0
-    packed[R_A0:R_A0 + 3, 0] = -np.asarray(model.gravity.angular, dtype=float)
-    packed[R_A0 + 3:R_A0 + 6, 0] = -np.asarray(model.gravity.linear, dtype=float)
+    packed[R_A0 + 3:R_A0 + 6, 0] = -chain.gravity
     return packed
+
+
+def pack_model(model: Any, **settings: Any) -> np.ndarray:
+    """:func:`pack_chain` of :func:`chain_from_pinocchio` ``(model)``; ``settings`` are its keywords."""
+    return pack_chain(chain_from_pinocchio(model), **settings)
 
 
 @njit(cache=True)
@@ -374,3 +454,73 @@ def sim_step(packed: np.ndarray, cmd: np.ndarray, applied: np.ndarray) -> int:
                 code |= STEP_BEYOND_LIMITS
                 break
     return code
+
+
+@njit(cache=True)
+def rnea(packed: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.ndarray) -> None:
+    """Recursive Newton-Euler inverse dynamics, ``tau = ID(q, qd, qdd)`` (Featherstone 2008, Table 5.1).
+
+    The left-hand side of the equation of motion of the module docstring without friction:
+    ``(M(q) + diag(G^2 Jm)) qdd + C(q, qd) qd + g(q)``, written into ``tau``; ``g(q)`` at ``qd = qdd = 0``.
+    """
+    n = q.shape[0]
+    xs = np.empty((n, 6, 6))
+    vel = np.empty((n, 6))
+    acc = np.empty((n, 6))
+    force = np.empty((n, 6))
+    sw = np.zeros(6)
+    h = np.empty(6)
+    bias = np.empty(6)
+    a0 = np.empty(6)
+    for r in range(6):
+        a0[r] = packed[R_A0 + r, 0]
+    # Pass 1, base to tip: v = X v_parent + S qd, a = X a_parent + S qdd + v x S qd, f = I a + v x* I v.
+    for j in range(n):
+        x = xs[j]
+        _joint_transform(packed, j, q[j], x)
+        par = int(packed[R_PARENT, j])
+        v, a = vel[j], acc[j]
+        for r in range(6):
+            acc_v = 0.0
+            acc_a = 0.0
+            for k in range(6):
+                if par >= 0:
+                    acc_v += x[r, k] * vel[par, k]
+                    acc_a += x[r, k] * acc[par, k]
+                else:
+                    acc_a += x[r, k] * a0[k]
+            v[r] = acc_v
+            a[r] = acc_a
+        for r in range(3):
+            sw[r] = packed[R_AXIS + r, j] * qd[j]
+            v[r] += sw[r]
+            a[r] += packed[R_AXIS + r, j] * qdd[j]
+        _cross_motion(v, sw, h)
+        for r in range(6):
+            a[r] += h[r]
+        f = force[j]
+        for r in range(6):
+            acc_f = 0.0
+            acc_h = 0.0
+            for k in range(6):
+                inertia_rk = packed[R_INERTIA + 6 * r + k, j]
+                acc_f += inertia_rk * a[k]
+                acc_h += inertia_rk * v[k]
+            f[r] = acc_f
+            h[r] = acc_h
+        _cross_force(v, h, bias)
+        for r in range(6):
+            f[r] += bias[r]
+    # Pass 2, tip to base: tau = S' f + armature qdd; f_parent += X' f.
+    for j in range(n - 1, -1, -1):
+        f = force[j]
+        tau[j] = (packed[R_AXIS, j] * f[0] + packed[R_AXIS + 1, j] * f[1] + packed[R_AXIS + 2, j] * f[2]
+                  + packed[R_ARMATURE, j] * qdd[j])
+        par = int(packed[R_PARENT, j])
+        if par >= 0:
+            x = xs[j]
+            for r in range(6):
+                acc_f = 0.0
+                for k in range(6):
+                    acc_f += x[k, r] * f[k]
+                force[par, r] += acc_f

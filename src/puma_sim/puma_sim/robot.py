@@ -13,11 +13,13 @@ import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
-import pinocchio as pin
 import yaml
+
+if TYPE_CHECKING:
+    import pinocchio as pin
 
 PACKAGE = "puma_sim"
 ROBOT_FILE = "config/puma560.yaml"
@@ -268,6 +270,8 @@ def dh_transform(row: DHRow, theta_rad: float) -> np.ndarray:
 
 
 def _se3(t: np.ndarray) -> pin.SE3:
+    import pinocchio as pin
+
     return pin.SE3(np.ascontiguousarray(t[:3, :3]), np.ascontiguousarray(t[:3, 3]))
 
 
@@ -280,6 +284,8 @@ def build_pinocchio_model(robot: RobotDescription, *, armature: bool = True) -> 
     origin. Gravity is ``-gravity_m_s2`` along base z. ``model.armature`` carries ``G^2 Jm`` if
     ``armature`` is true (``crba``/``aba``/``rnea`` honour it).
     """
+    import pinocchio as pin
+
     model = pin.Model()
     model.name = robot.name
     parent = 0

@@ -41,7 +41,7 @@ class Brake:
 
     def __init__(self, sim: ArmSimulator) -> None:
         dyn = sim.dynamics
-        m_eff = 1.0 / np.diag(np.linalg.inv(dyn.mass_matrix(sim.q_rad)))
+        m_eff = 1.0 / np.diag(np.linalg.inv(sim.mass_matrix(sim.q_rad)))
         wn, zeta = BRAKE_NATURAL_FREQUENCY_RAD_S, BRAKE_DAMPING_RATIO
         self.kp_nm_rad = wn * wn * m_eff
         self.kd_nm_s_rad = 2.0 * zeta * wn * m_eff
@@ -50,7 +50,7 @@ class Brake:
     def apply(self, sim: ArmSimulator, tau_nm: np.ndarray, joints: Sequence[int], targets_rad: np.ndarray) -> None:
         """Write the brake torque of ``joints`` (indices) holding ``targets_rad[j]`` into ``tau_nm``."""
         q, qd = sim.q_rad, sim.qd_rad
-        g = sim.dynamics.gravity_torque(q)
+        g = sim.gravity_torque(q)
         for i in joints:
             t = g[i] + self.kp_nm_rad[i] * (targets_rad[i] - q[i]) - self.kd_nm_s_rad[i] * qd[i]
             tau_nm[i] = min(max(t, -self.tau_max_nm[i]), self.tau_max_nm[i])
