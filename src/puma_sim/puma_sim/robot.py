@@ -9,14 +9,17 @@ about ``z_(i-1)``. Link i's inertial data are given in frame i.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
-import pinocchio as pin
 import yaml
+
+if TYPE_CHECKING:
+    import pinocchio as pin
 
 PACKAGE = "puma_sim"
 ROBOT_FILE = "config/puma560.yaml"
@@ -237,10 +240,20 @@ def load_robot(path: str | Path | None = None, *, payload_mass_kg: float | None 
     except OSError as exc:
         raise RobotModelError(f"robot file {str(p)!r} cannot be read: {exc.strerror}") from None
     try:
-        data = yaml.safe_load(text)
+        data = _parse_yaml(text)
     except yaml.YAMLError as exc:
         raise RobotModelError(f"robot file {str(p)!r} is not valid YAML: {exc}") from None
     return parse_robot(data, payload_mass_kg=payload_mass_kg)
+
+
+@functools.lru_cache(maxsize=8)
+def _parse_yaml(text: str) -> Any:
+    """``yaml.safe_load(text)`` through libyaml when PyYAML has it; the same text is parsed once.
+
+    The stack reads the robot file many times at start-up (simulator, controllers' limits, planner);
+    :func:`parse_robot` does not modify the document, so one parse serves them all.
+    """
+    return yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
 
 
 def dh_transform(row: DHRow, theta_rad: float) -> np.ndarray:
@@ -257,6 +270,8 @@ def dh_transform(row: DHRow, theta_rad: float) -> np.ndarray:
 
 
 def _se3(t: np.ndarray) -> pin.SE3:
+    import pinocchio as pin
+
     return pin.SE3(np.ascontiguousarray(t[:3, :3]), np.ascontiguousarray(t[:3, 3]))
 
 
@@ -269,6 +284,8 @@ def build_pinocchio_model(robot: RobotDescription, *, armature: bool = True) -> 
     origin. Gravity is ``-gravity_m_s2`` along base z. ``model.armature`` carries ``G^2 Jm`` if
     ``armature`` is true (``crba``/``aba``/``rnea`` honour it).
     """
+    import pinocchio as pin
+
     model = pin.Model()
     model.name = robot.name
     parent = 0
