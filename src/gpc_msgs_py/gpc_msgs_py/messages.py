@@ -15,7 +15,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 
-from gpc_msgs_py.errors import MessageError
+from gpc_msgs_py.errors import LengthMismatchError, MessageError, NonFiniteError, UnknownJointError
 
 MAX_JOINTS_PER_MESSAGE = 64
 """Upper bound on names in one JointState; larger arrays are refused before any work is done."""
@@ -86,10 +86,10 @@ def make_joint_state(
 def _field(values: Sequence[float], field: str, n: int, required: bool) -> np.ndarray | None:
     if len(values) == 0:
         if required:
-            raise MessageError(f"{field} is empty but required (expected {n} values)")
+            raise LengthMismatchError(f"{field} is empty but required (expected {n} values)")
         return None
     if len(values) != n:
-        raise MessageError(f"{field} has {len(values)} values but name has {n}")
+        raise LengthMismatchError(f"{field} has {len(values)} values but name has {n}")
     # rclpy hands float64 sequences over as array.array('d'): read its buffer instead of iterating.
     if isinstance(values, array.array) and values.typecode == "d":
         arr = np.frombuffer(values, dtype=float).copy()
@@ -98,7 +98,7 @@ def _field(values: Sequence[float], field: str, n: int, required: bool) -> np.nd
     finite = np.isfinite(arr)
     if not finite.all():
         bad = int(np.flatnonzero(~finite)[0])
-        raise MessageError(f"{field}[{bad}]={float(arr[bad])!r} is not finite")
+        raise NonFiniteError(f"{field}[{bad}]={float(arr[bad])!r} is not finite")
     return arr
 
 
@@ -136,7 +136,7 @@ def parse_joint_state(
     if known_joints is not None:
         unknown = [j for j in names if j not in known_joints]
         if unknown:
-            raise MessageError(f"unknown joint names {unknown}; known are {list(known_joints)}")
+            raise UnknownJointError(f"unknown joint names {unknown}; known are {list(known_joints)}")
     return JointSample(
         stamp_ns=stamp_to_ns(msg.header.stamp),
         names=names,

@@ -16,7 +16,7 @@ from __future__ import annotations
 import signal
 import sys
 import time
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -24,12 +24,12 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 
 from gpc_msgs_py.contract import EXIT_CONFIG_ERROR
+from gpc_msgs_py.errors import ConfigError
 from gpc_msgs_py.params import ParamSpec, ParamTable, is_implicit, unknown_message
 from gpc_msgs_py.params_file import ParamFileError, key_matches, load_param_file, name_segments
 
-
-class ConfigError(ValueError):
-    """A node's parameters or files are invalid at start-up; the message names the key and value."""
+if TYPE_CHECKING:
+    from rclpy.executors import Executor
 
 
 def descriptor(
@@ -172,12 +172,15 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
             return EXIT_CONFIG_ERROR
         signal.signal(signal.SIGINT, _on_signal)
         signal.signal(signal.SIGTERM, _on_signal)
+        executor: Executor
         if getattr(node, "preferred_executor", "events") == "single":
-            from rclpy.executors import SingleThreadedExecutor as executor_class
-        else:
-            from rclpy.experimental import EventsExecutor as executor_class
+            from rclpy.executors import SingleThreadedExecutor
 
-        executor = executor_class()
+            executor = SingleThreadedExecutor()
+        else:
+            from rclpy.experimental import EventsExecutor
+
+            executor = EventsExecutor()
         executor.add_node(node)
         while not stop["flag"] and rclpy.ok() and not getattr(node, "done", False):
             executor.spin_once(timeout_sec=0.05)

@@ -19,17 +19,11 @@ import math
 from dataclasses import dataclass
 from typing import Any, Iterable, Iterator, Mapping, Sequence
 
+from gpc_msgs_py.errors import ParameterError, UnknownParameterError
+
 # Parameters every rclpy node may receive without declaring them itself.
 IMPLICIT_PARAMETERS: tuple[str, ...] = ("use_sim_time", "start_type_description_service")
 IMPLICIT_PREFIXES: tuple[str, ...] = ("qos_overrides.",)
-
-
-class ParameterError(ValueError):
-    """A parameter name or value is not acceptable; the message names it and the limit."""
-
-
-class UnknownParameterError(ParameterError):
-    """A configuration sets a parameter that the node does not declare."""
 
 
 @dataclass(frozen=True)

@@ -11,9 +11,7 @@ from typing import Any
 
 import yaml
 
-
-class ParamFileError(ValueError):
-    """The parameter file is unreadable, lacks a key, or has the wrong layout."""
+from gpc_msgs_py.errors import ParamFileError
 
 
 def load_param_file(path: str | Path) -> dict[str, Any]:

@@ -37,6 +37,8 @@ from builtin_interfaces.msg import Duration
 from numpy.typing import ArrayLike
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from gpc_msgs_py.errors import TrajectoryError
+
 __all__ = ["TrajectoryError", "ReferenceTrajectory", "MAX_KNOTS", "MAX_JOINTS", "GRID_BLOCK"]
 
 NS_PER_S = 1_000_000_000
@@ -46,10 +48,6 @@ MAX_JOINTS = 64
 """Upper bound on joints in one trajectory."""
 GRID_BLOCK = 2048
 """Grid samples :meth:`ReferenceTrajectory.sample_positions` precomputes per joint, period and phase."""
-
-
-class TrajectoryError(ValueError):
-    """A trajectory (knots or message) is invalid; the message names the joint, index and value."""
 
 
 def _hermite_coefficients(t_ns: np.ndarray, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:

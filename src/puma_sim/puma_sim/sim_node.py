@@ -69,17 +69,6 @@ MAX_CATCH_UP_STEPS_PER_TICK = 200
 SATURATION_WARN_PERIOD_S = 2.0
 
 
-def classify_message_error(text: str) -> str:
-    """Map a :class:`MessageError` text from :mod:`gpc_msgs_py.messages` to a rejection kind."""
-    if "unknown joint" in text:
-        return "unknown_joint"
-    if "values but name has" in text or "is empty but required" in text:
-        return "length_mismatch"
-    if "not finite" in text:
-        return "non_finite"
-    return "malformed"
-
-
 class PumaSimNode(Node):
     """Arm simulator node (see the module docstring); ``kwargs`` go to :class:`rclpy.node.Node`."""
 
@@ -333,7 +322,7 @@ class PumaSimNode(Node):
         try:
             cmd = parse_effort_command(msg, known_joints=JOINT_NAMES)
         except MessageError as exc:
-            self.rejections.reject(classify_message_error(str(exc)), str(exc))
+            self.rejections.reject(exc.kind, str(exc))
             return
         now = self._now_s()
         res = st.offer(cmd.names, cmd.effort_nm, cmd.stamp_ns, now)

@@ -42,7 +42,8 @@ import numpy as np
 import yaml
 from numpy.typing import ArrayLike
 
-from gpc_msgs_py.trajectory import NS_PER_S, ReferenceTrajectory, TrajectoryError
+from gpc_msgs_py.trajectory import NS_PER_S, ReferenceTrajectory
+from trajectory_publisher.errors import InfeasibleProfileError, ProfileError, ProfileFileError
 
 PROFILES: tuple[str, ...] = ("quintic", "cubic", "trapezoid", "spline", "sinusoid", "step")
 MAX_MOVE_TIME_S = 1.0e6
@@ -50,10 +51,6 @@ DEFAULT_KNOTS_PER_PERIOD = 64
 MAX_PROFILE_KNOTS = 200_000
 _LIMIT_SAMPLES = 2001
 _TOL = 1e-9
-
-
-class ProfileError(TrajectoryError):
-    """A profile or plan request is invalid or infeasible; the message names the joint and value."""
 
 
 def _ns(t_s: float, what: str) -> int:
@@ -219,7 +216,7 @@ class TrapezoidProfile(Profile):
             return
         a_needed = 4.0 * dist / T ** 2
         if a_max < a_needed * (1.0 - _TOL):
-            raise ProfileError(
+            raise InfeasibleProfileError(
                 f"trapezoid for {name}: moving {dist:.6g} rad in {T:.6g} s needs max_acceleration >= "
                 f"{a_needed:.6g} rad/s^2, got {a_max:.6g}")
         disc = max(T * T / 4.0 - dist / a_max, 0.0)
@@ -228,7 +225,7 @@ class TrapezoidProfile(Profile):
         tb = tb_ns / NS_PER_S
         vc = dist / (T - tb)
         if vc > v_max * (1.0 + _TOL):
-            raise ProfileError(
+            raise InfeasibleProfileError(
                 f"trapezoid for {name}: moving {dist:.6g} rad in {T:.6g} s with acceleration {a_max:.6g} rad/s^2 "
                 f"needs a cruise velocity {vc:.6g} rad/s > max_velocity {v_max:.6g}")
         self._tb, self._vc, self._acc = tb, vc, vc / tb
@@ -336,7 +333,7 @@ class SinusoidProfile(Profile):
         h_ns = max(int(round(NS_PER_S / (self.frequency_hz * int(knots_per_period)))), 1)
         count = -(-self.duration_ns // h_ns)
         if count > MAX_PROFILE_KNOTS:
-            raise ProfileError(
+            raise InfeasibleProfileError(
                 f"sinusoid for {name}: {count} knots (move_time {self.duration_s:g} s at {self.frequency_hz:g} Hz, "
                 f"{knots_per_period} per period) exceed the limit {MAX_PROFILE_KNOTS}")
         self.breakpoints_ns = tuple(range(0, self.duration_ns, h_ns)) + (self.duration_ns,)
@@ -440,15 +437,18 @@ def load_joint_limits(path: str | Path | None = None) -> JointLimits:
     """
     try:
         from puma_sim.robot import load_robot
-    except ImportError:  # pragma: no cover - puma_sim is part of the workspace
-        load_robot = None
-    if load_robot is not None:
-        try:
-            robot = load_robot(path if path else None)
-        except ValueError as exc:
-            raise ProfileError(str(exc)) from None
-        return JointLimits(tuple(robot.joint_names), np.asarray(robot.q_min_rad, float),
-                           np.asarray(robot.q_max_rad, float), np.asarray(robot.qd_max_rad_s, float))
+    except ImportError:  # pragma: no cover - puma_sim is part of the workspace, not a declared dependency
+        return _read_joint_limits(path)
+    try:
+        robot = load_robot(path if path else None)
+    except ValueError as exc:
+        raise ProfileFileError(str(exc)) from None
+    return JointLimits(tuple(robot.joint_names), np.asarray(robot.q_min_rad, float),
+                       np.asarray(robot.q_max_rad, float), np.asarray(robot.qd_max_rad_s, float))
+
+
+def _read_joint_limits(path: str | Path | None) -> JointLimits:
+    """``robot.joints`` and ``robot.limits`` read from the robot YAML directly, for want of ``puma_sim``."""
     from gpc_msgs_py.executables import share_file
 
     p = Path(path) if path else share_file("puma_sim", "config/puma560.yaml")
@@ -459,10 +459,10 @@ def load_joint_limits(path: str | Path | None = None) -> JointLimits:
         lim = robot_data["limits"]
         arrays = [np.asarray(lim[k], dtype=float) for k in ("position_min_rad", "position_max_rad", "velocity_max_rad_s")]
     except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
-        raise ProfileError(f"robot file {str(p)!r}: cannot read robot.joints / robot.limits: {exc!r}") from None
+        raise ProfileFileError(f"robot file {str(p)!r}: cannot read robot.joints / robot.limits: {exc!r}") from None
     for key, arr in zip(("position_min_rad", "position_max_rad", "velocity_max_rad_s"), arrays):
         if arr.shape != (len(joints),) or not np.all(np.isfinite(arr)):
-            raise ProfileError(f"robot file {str(p)!r}: robot.limits.{key} must be {len(joints)} finite values")
+            raise ProfileFileError(f"robot file {str(p)!r}: robot.limits.{key} must be {len(joints)} finite values")
     return JointLimits(joints, *arrays)
 
 
@@ -485,36 +485,36 @@ def load_waypoints(path: str | Path, joint_names: Sequence[str]) -> tuple[np.nda
     try:
         data: Any = yaml.safe_load(p.read_text())
     except OSError as exc:
-        raise ProfileError(f"waypoints_file {str(p)!r} cannot be read: {exc.strerror}") from None
+        raise ProfileFileError(f"waypoints_file {str(p)!r} cannot be read: {exc.strerror}") from None
     except yaml.YAMLError as exc:
-        raise ProfileError(f"waypoints_file {str(p)!r} is not valid YAML: {exc}") from None
+        raise ProfileFileError(f"waypoints_file {str(p)!r} is not valid YAML: {exc}") from None
     if not isinstance(data, dict) or "waypoints" not in data:
-        raise ProfileError(f"waypoints_file {str(p)!r} has no top-level 'waypoints' list")
+        raise ProfileFileError(f"waypoints_file {str(p)!r} has no top-level 'waypoints' list")
     names = list(joint_names)
     file_joints = data.get("joints", names)
     if not isinstance(file_joints, list) or not all(isinstance(j, str) for j in file_joints):
-        raise ProfileError(f"waypoints_file {str(p)!r}: 'joints' must be a list of names, got {file_joints!r}")
+        raise ProfileFileError(f"waypoints_file {str(p)!r}: 'joints' must be a list of names, got {file_joints!r}")
     missing = [j for j in names if j not in file_joints]
     if missing:
-        raise ProfileError(f"waypoints_file {str(p)!r}: joints {missing} are not in its 'joints' {file_joints}")
+        raise ProfileFileError(f"waypoints_file {str(p)!r}: joints {missing} are not in its 'joints' {file_joints}")
     cols = [file_joints.index(j) for j in names]
     wps = data["waypoints"]
     if not isinstance(wps, list) or len(wps) < 2:
-        raise ProfileError(f"waypoints_file {str(p)!r}: 'waypoints' must be a list of at least 2 entries")
+        raise ProfileFileError(f"waypoints_file {str(p)!r}: 'waypoints' must be a list of at least 2 entries")
     times, rows = [], []
     for k, wp in enumerate(wps):
         if not isinstance(wp, dict) or "time" not in wp or "positions" not in wp:
-            raise ProfileError(f"waypoints_file {str(p)!r}: waypoint [{k}] needs 'time' and 'positions', got {wp!r}")
+            raise ProfileFileError(f"waypoints_file {str(p)!r}: waypoint [{k}] needs 'time' and 'positions', got {wp!r}")
         pos = wp["positions"]
         if not isinstance(pos, list) or len(pos) != len(file_joints):
-            raise ProfileError(
+            raise ProfileFileError(
                 f"waypoints_file {str(p)!r}: waypoint [{k}] positions has {len(pos) if isinstance(pos, list) else pos!r} "
                 f"values, expected {len(file_joints)}")
         try:
             times.append(float(wp["time"]))
             rows.append([float(pos[c]) for c in cols])
         except (TypeError, ValueError):
-            raise ProfileError(f"waypoints_file {str(p)!r}: waypoint [{k}] has a non-numeric value: {wp!r}") from None
+            raise ProfileFileError(f"waypoints_file {str(p)!r}: waypoint [{k}] has a non-numeric value: {wp!r}") from None
     return np.asarray(times), np.asarray(rows)
 
 
@@ -546,6 +546,7 @@ PAPER_INITIAL_RAD = (0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0)
 """Table II of the seed paper: initial joint angles, rad."""
 PAPER_DESIRED_RAD = (0.1745, 0.0, 0.5235, -0.1745, 0.3490, 0.6981)
 """Table II of the seed paper: desired joint angles, rad."""
+
 
 def plan_request_from_parameters(values: Mapping[str, Any]) -> PlanRequest:
     """The :class:`PlanRequest` for the node parameters ``values``; missing (``None``) ones take their defaults.
@@ -655,13 +656,13 @@ class TrajectoryPlanner:
             lo, hi, vmax = lim.position_min_rad[li], lim.position_max_rad[li], lim.velocity_max_rad_s[li]
             k = int(np.argmin(pos))
             if pos[k] < lo - _TOL:
-                raise ProfileError(f"{prof.name} reaches {pos[k]:.6g} rad at t={grid[k]:.6g} s, below its limit {lo:.6g} rad")
+                raise InfeasibleProfileError(f"{prof.name} reaches {pos[k]:.6g} rad at t={grid[k]:.6g} s, below its limit {lo:.6g} rad")
             k = int(np.argmax(pos))
             if pos[k] > hi + _TOL:
-                raise ProfileError(f"{prof.name} reaches {pos[k]:.6g} rad at t={grid[k]:.6g} s, above its limit {hi:.6g} rad")
+                raise InfeasibleProfileError(f"{prof.name} reaches {pos[k]:.6g} rad at t={grid[k]:.6g} s, above its limit {hi:.6g} rad")
             k = int(np.argmax(np.abs(vel)))
             if abs(vel[k]) > vmax * (1.0 + _TOL):
-                raise ProfileError(
+                raise InfeasibleProfileError(
                     f"{prof.name} needs |velocity| {abs(vel[k]):.6g} rad/s at t={grid[k]:.6g} s, above its limit {vmax:.6g} rad/s")
 
     def plan(self, req: PlanRequest) -> ReferenceTrajectory:
