@@ -9,9 +9,22 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+from config_data import TableII, load_effort_limits_nm, load_table_ii  # noqa: E402
 from rostest_utils import NodeProcess, reserve_domain, ros_env  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def table_ii() -> TableII:
+    """Seed paper Table II (initial and desired angles, rad) as ``config/paper.yaml`` states it."""
+    return load_table_ii()
+
+
+@pytest.fixture(scope="session")
+def effort_limits_nm() -> tuple[float, ...]:
+    """The actuator torque limits (N m), joint1 ... joint6, of the default robot file (``puma560.yaml``)."""
+    return load_effort_limits_nm()
 
 
 @pytest.fixture

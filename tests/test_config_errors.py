@@ -21,10 +21,7 @@ from typing import Any
 
 import pytest
 
-from gpc_msgs_py.contract import (
-    CLOCK_TOPIC, DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, FLANGE_POSE_TOPIC, JOINT_NAMES, JOINT_STATES_TOPIC,
-    REFERENCE_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC, ROBOT_DESCRIPTION_TOPIC, TRUE_JOINT_STATES_TOPIC, status_topic,
-)
+from gpc_msgs_py.contract import CLOCK_TOPIC, JOINT_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC, TOPIC_TYPES
 from gpc_msgs_py.executables import resolve_executable
 from gpc_msgs_py.node_runtime import EXIT_CONFIG_ERROR
 from rostest_utils import ros_env
@@ -35,20 +32,10 @@ EXECUTABLES = {
     "trajectory_publisher": ("trajectory_publisher", "trajectory_publisher"),
     "mcap_recorder": ("gpc_bringup", "mcap_recorder"),
 }
-# The stack's topics and their types (the topic table of gpc_msgs_py.contract): a subscription only
-# matches a publisher of its own type, so each topic is watched with the type the stack publishes.
-STACK_TOPICS = {
-    JOINT_STATES_TOPIC: ("sensor_msgs.msg", "JointState"),
-    TRUE_JOINT_STATES_TOPIC: ("sensor_msgs.msg", "JointState"),
-    CLOCK_TOPIC: ("rosgraph_msgs.msg", "Clock"),
-    FLANGE_POSE_TOPIC: ("geometry_msgs.msg", "PoseStamped"),
-    ROBOT_DESCRIPTION_TOPIC: ("std_msgs.msg", "String"),
-    EFFORT_COMMANDS_TOPIC: ("sensor_msgs.msg", "JointState"),
-    REFERENCE_TRAJECTORY_TOPIC: ("trajectory_msgs.msg", "JointTrajectory"),
-    REFERENCE_STATES_TOPIC: ("sensor_msgs.msg", "JointState"),
-    DIAGNOSTICS_TOPIC: ("diagnostic_msgs.msg", "DiagnosticArray"),
-    **{status_topic(j): ("sensor_msgs.msg", "JointState") for j in JOINT_NAMES},
-}
+# A subscription only matches a publisher of its own type, so each topic of the contract's table
+# is watched with the type the stack publishes on it.
+STACK_TOPICS = {topic: (f"{pkg}.{sub}", name) for topic, (pkg, sub, name) in
+                ((t, ty.split("/")) for t, ty in TOPIC_TYPES.items())}
 LATE_DISCOVERY_S = 0.5
 """How long the watcher keeps spinning after the process exited, for match events still in flight."""
 PARAMETER_EVENTS_TOPIC = "/parameter_events"

@@ -6,8 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from gpc_msgs_py.contract import JOINT_NAMES, status_topic
-from gpc_msgs_py.errors import MessageError
+import gpc_msgs_py.contract as contract
+from gpc_msgs_py.contract import JOINT_NAMES, TOPIC_TYPES, status_topic
+from gpc_msgs_py.errors import ContractError, MessageError
 from gpc_msgs_py.messages import (
     MAX_JOINTS_PER_MESSAGE, make_effort_command, make_joint_state, ns_to_stamp, parse_effort_command,
     parse_joint_state, stamp_to_ns,
@@ -20,6 +21,14 @@ def test_fixed_names() -> None:
     assert status_topic("joint3") == "/gpc/joint3/status"
     with pytest.raises(ValueError, match="joint7"):
         status_topic("joint7")
+
+
+def test_topic_types_are_the_documented_table() -> None:
+    rows = [line.split() for line in contract.__doc__.splitlines() if line.startswith("``/")]
+    documented = {row[0].strip("`"): row[1] for row in rows}
+    expected = {("/gpc/<joint>/status" if t.startswith("/gpc/") else t): ty for t, ty in TOPIC_TYPES.items()}
+    assert documented == expected
+    assert {status_topic(j) for j in JOINT_NAMES} <= TOPIC_TYPES.keys()
 
 
 @pytest.mark.parametrize("t_ns", [0, 1, 999_999_999, 1_000_000_000, 12_345_678_901_234])
@@ -36,30 +45,33 @@ def test_joint_state_round_trip() -> None:
 
 
 @pytest.mark.parametrize(
-    ("kwargs", "match"),
+    ("kwargs", "match", "kind"),
     [
-        (dict(names=[], position=[]), "name is empty"),
-        (dict(names=["joint1", "joint1"], position=[0, 0]), "duplicates"),
-        (dict(names=["jointX"], position=[0.0]), r"unknown joint names \['jointX'\]"),
-        (dict(names=["joint1", "joint2"], position=[0.0]), "position has 1 values but name has 2"),
-        (dict(names=["joint1"], position=[math.nan]), r"position\[0\]=nan is not finite"),
-        (dict(names=["joint1"], position=[0.0], velocity=[math.inf]), r"velocity\[0\]=inf"),
-        (dict(names=["joint1"], velocity=[0.0]), "position is empty but required"),
-        (dict(names=[f"j{i}" for i in range(MAX_JOINTS_PER_MESSAGE + 1)]), "more than the limit"),
+        (dict(names=[], position=[]), "name is empty", "malformed"),
+        (dict(names=["joint1", "joint1"], position=[0, 0]), "duplicates", "malformed"),
+        (dict(names=["jointX"], position=[0.0]), r"unknown joint names \['jointX'\]", "unknown_joint"),
+        (dict(names=["joint1", "joint2"], position=[0.0]), "position has 1 values but name has 2", "length_mismatch"),
+        (dict(names=["joint1"], position=[math.nan]), r"position\[0\]=nan is not finite", "non_finite"),
+        (dict(names=["joint1"], position=[0.0], velocity=[math.inf]), r"velocity\[0\]=inf", "non_finite"),
+        (dict(names=["joint1"], velocity=[0.0]), "position is empty but required", "length_mismatch"),
+        (dict(names=[f"j{i}" for i in range(MAX_JOINTS_PER_MESSAGE + 1)]), "more than the limit", "malformed"),
     ],
 )
-def test_joint_state_rejects(kwargs: dict, match: str) -> None:
+def test_joint_state_rejects(kwargs: dict, match: str, kind: str) -> None:
     names = kwargs.pop("names")
     msg = make_joint_state(names, 0, **kwargs)
     known = None if "more than" in match else JOINT_NAMES
-    with pytest.raises(MessageError, match=match):
+    with pytest.raises(MessageError, match=match) as info:
         parse_joint_state(msg, known_joints=known, require=("position",))
+    assert info.value.kind == kind
+    assert isinstance(info.value, ContractError) and isinstance(info.value, ValueError)
 
 
-def test_effort_command_limits() -> None:
-    msg = make_effort_command(["joint2"], [200.0], 5)
-    with pytest.raises(MessageError, match=r"effort for joint2=200 N m exceeds the limit 186.4 N m"):
-        parse_effort_command(msg, known_joints=JOINT_NAMES, effort_limits_nm=[97.6, 186.4, 89.4, 24.2, 20.1, 21.3])
+def test_effort_command_limits(effort_limits_nm: tuple[float, ...]) -> None:
+    limit = effort_limits_nm[1]
+    msg = make_effort_command(["joint2"], [limit + 10.0], 5)
+    with pytest.raises(MessageError, match=rf"effort for joint2={limit + 10.0:g} N m exceeds the limit {limit:g} N m"):
+        parse_effort_command(msg, known_joints=JOINT_NAMES, effort_limits_nm=effort_limits_nm)
     with pytest.raises(MessageError, match="effort is empty"):
         parse_effort_command(make_joint_state(["joint2"], 5, position=[0.0]), known_joints=JOINT_NAMES)
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from config_data import load_effort_limits_nm
 from gpc_bringup.experiment import (
     EXIT_USAGE,
     ExperimentConfigError,
@@ -22,6 +23,8 @@ from gpc_bringup.params_file import node_parameters
 from gpc_bringup.supervisor import describe_exit, reserve_domain
 from gpc_msgs_py.executables import resolve_executable
 
+TAU3 = load_effort_limits_nm()[2]
+"""Joint 3's actuator limit, N m (paper.yaml's generated u_max of /gpc/joint3)."""
 SMALL_CONFIG = {
     "/**": {"ros__parameters": {"use_sim_time": True}},
     "puma_sim": {"ros__parameters": {"dt": 0.001, "duration": 10.0, "stepping": "lockstep"}},
@@ -233,8 +236,8 @@ def test_unwritable_out_gives_one_line_and_exit_2(exe: Path, tmp_path: Path) -> 
     ({"puma_sim": {"payload_mass": -2.0}}, "/puma_sim: payload_mass=-2.0 must be in [0, 50]"),
     ({"/gpc/joint3": {"dt": 0.002}}, "dt=0.002 of /gpc/joint3 must equal dt=0.001 of /puma_sim: a controller samples "
                                      "at the simulator's step"),
-    ({"/gpc/joint3": {"u_max": 500.0}}, "u_max=500 of /gpc/joint3 exceeds joint3's actuator limit 89.4 N m"),
-    ({"/gpc/joint3": {"u_init": 500.0}}, "/gpc/joint3: u_max, u_init: u_init=500 must be in [u_min=-89.4, u_max=89.4]"),
+    ({"/gpc/joint3": {"u_max": 500.0}}, f"u_max=500 of /gpc/joint3 exceeds joint3's actuator limit {TAU3:g} N m"),
+    ({"/gpc/joint3": {"u_init": 500.0}}, f"/gpc/joint3: u_max, u_init: u_init=500 must be in [u_min={-TAU3:g}, u_max={TAU3:g}]"),
     ({"trajectory_publisher": {"goal_positions": [0.1, 0.2]}}, "/trajectory_publisher: "),
 ])
 def test_config_keys_and_values_are_checked_before_the_start(exe: Path, tmp_path: Path, overlay: dict,

@@ -14,6 +14,7 @@ from rcl_interfaces.srv import GetParameters, SetParameters
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from config_data import TableII
 from gpc_bringup.param_client import CALL_ATTEMPTS, call_with_resend
 from gpc_msgs_py.contract import (
     DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, EXIT_CONFIG_ERROR, JOINT_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC,
@@ -101,7 +102,8 @@ def _dv(d: float) -> ParameterValue:
     return ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=d)
 
 
-def test_parameters_validated_through_the_service(rclpy_context, start_node) -> None:
+def test_parameters_validated_through_the_service(rclpy_context, start_node,
+                                                  effort_limits_nm: tuple[float, ...]) -> None:
     start_node(_args())
     h = _Harness(rclpy_context)
     bad = h.set("N1", ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=30))
@@ -126,9 +128,10 @@ def test_parameters_validated_through_the_service(rclpy_context, start_node) -> 
     bad = h.set("lambda", _dv(-1.0))
     assert not bad.successful and "lambda=[-1.0, -1.0] must be finite and > 0" in bad.reason
     assert list(h.get("lambda").double_array_value) == [0.8, 0.9]
-    # torque limits beyond joint 2's actuator (186.4 N m, robot.limits.effort_max_nm) are rejected
+    # torque limits beyond joint 2's actuator (robot.limits.effort_max_nm) are rejected
     bad = h.set("u_max", _dv(500.0))
-    assert not bad.successful and f"u_max=500 of /{NODE} exceeds joint2's actuator limit 186.4 N m" in bad.reason
+    limit = effort_limits_nm[1]
+    assert not bad.successful and f"u_max=500 of /{NODE} exceeds joint2's actuator limit {limit:g} N m" in bad.reason
     assert h.get("u_max").double_value == 50.0
     ro = h.set("joint", ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="joint3"))
     assert not ro.successful
@@ -181,7 +184,7 @@ PAPER_YAML = Path(__file__).resolve().parents[1] / "src" / "gpc_bringup" / "conf
 HOLD_TOL_RAD = 1e-8  # achieved ~1e-9 rad (the nominal model and u_init hold joint 2); ~10x margin
 
 
-def test_holds_joint2_against_the_real_simulator(rclpy_context, start_node, tmp_path: Path) -> None:
+def test_holds_joint2_against_the_real_simulator(rclpy_context, start_node, tmp_path: Path, table_ii: TableII) -> None:
     """gpc_node (paper.yaml tuning, /gpc/joint2) against the real puma_sim in lockstep; the other joints
     are held by the simulator's brake. The joint stays at its set point and all 1000 steps complete."""
     steps = 1000
@@ -198,7 +201,7 @@ def test_holds_joint2_against_the_real_simulator(rclpy_context, start_node, tmp_
     h = _Harness(rclpy_context)
     states: list[JointState] = []
     h.node.create_subscription(JointState, JOINT_STATES_TOPIC, states.append, STATE_QOS)
-    q_set = -0.0872  # Table II initial angle of joint 2 (paper.yaml initial_positions)
+    q_set = table_ii.initial_rad[1]  # joint 2 starts at rest there (paper.yaml initial_positions)
     h.publish_hold(q_set)
     wait_until(lambda: not sim.alive(), 90.0, "simulator to finish its 1000 lockstep steps", h.spin)
     assert sim.proc.returncode == 0, sim.output[-2000:]

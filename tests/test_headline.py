@@ -16,6 +16,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from config_data import TableII
+
 PAPER = ("config/paper.yaml",)
 DURATION_S = 10.0
 
@@ -39,12 +41,13 @@ def headline(request: pytest.FixtureRequest, offline_run) -> tuple[str, Any, dic
     return mode, run, metrics
 
 
-def test_the_run_is_the_full_paper_experiment(headline) -> None:
+def test_the_run_is_the_full_paper_experiment(headline, table_ii: TableII) -> None:
     mode, run, metrics = headline
     assert run.mode == mode
     assert metrics["overall"]["duration_s"] == pytest.approx(DURATION_S, abs=1e-12)
     assert run.t_s.size == round(DURATION_S / run.dt_s) + 1
-    np.testing.assert_allclose(run.q_desired_rad, [0.1745, 0.0, 0.5235, -0.1745, 0.3490, 0.6981], atol=1e-12)
+    np.testing.assert_allclose(run.q_initial_rad, table_ii.initial_rad, atol=1e-12)
+    np.testing.assert_allclose(run.q_desired_rad, table_ii.desired_rad, atol=1e-12)
     assert np.min(np.abs(run.q_desired_rad - run.q_initial_rad)) > 0.08, "every joint moves"
 
 

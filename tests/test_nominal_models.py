@@ -6,11 +6,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from config_data import load_effort_limits_nm
 from gpc_bringup.nominal_models import compute_nominal_models, main as nominal_main, render
 from gpc_bringup.params_file import ParamFileError, load_param_file, node_parameters
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "src" / "gpc_bringup" / "config" / "paper.yaml"
+TAU_MAX_NM = load_effort_limits_nm()
 
 
 def test_paper_yaml_is_up_to_date() -> None:
@@ -52,7 +54,7 @@ def test_render_needs_generated_lines() -> None:
     ("node", "expected"),
     [
         ("/puma_sim", {"use_sim_time": True, "payload_mass": 5.0}),
-        ("/gpc/joint3", {"use_sim_time": True, "joint": "joint3", "N2": 20, "u_max": 89.4}),
+        ("/gpc/joint3", {"use_sim_time": True, "joint": "joint3", "N2": 20, "u_max": TAU_MAX_NM[2]}),
         ("/trajectory_publisher", {"profile": "quintic"}),
     ],
 )

@@ -22,6 +22,7 @@ from typing import Callable, Sequence
 import numpy as np
 import pytest
 
+from config_data import load_table_ii
 from gpc_msgs_py.contract import (
     DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, EXIT_OK, EXIT_RUN_INVALID, JOINT_NAMES, JOINT_STATES_TOPIC,
     SIM_STATUS_NAME, TRUE_JOINT_STATES_TOPIC, SimDiag,
@@ -34,7 +35,7 @@ pytestmark = pytest.mark.ros
 
 DT = 0.01
 DT_NS = 10_000_000
-Q0 = np.array([0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0])
+Q0 = np.array(load_table_ii().initial_rad)
 ZERO = np.zeros(6)
 
 
@@ -226,8 +227,10 @@ def test_bad_commands_rejected_and_counted(rclpy_context, start_node) -> None:
         client.close()
 
 
-def test_command_beyond_the_actuator_limit_is_saturated_and_counted(rclpy_context, start_node) -> None:
-    """+-500 N m on joint 3 (limit 89.4) at two states: applied at the limit, counted, not rejected."""
+def test_command_beyond_the_actuator_limit_is_saturated_and_counted(rclpy_context, start_node,
+                                                                    effort_limits_nm: tuple[float, ...]) -> None:
+    """+-500 N m on joint 3 (beyond its limit) at two states: applied at the limit, counted, not rejected."""
+    limit = effort_limits_nm[2]
     n = 60
     kick = {10: 500.0, 11: -500.0}
 
@@ -244,8 +247,8 @@ def test_command_beyond_the_actuator_limit_is_saturated_and_counted(rclpy_contex
         assert safety.trip is None
         # The commanded torque is beyond the limit (what the client sent), the applied one at it.
         u10, u11 = client.command(10, client.states[10][0]), client.command(11, client.states[11][0])
-        assert u10[2] > 89.4 and u11[2] < -89.4
-        assert (client.states[11][2][2], client.states[12][2][2]) == (89.4, -89.4)
+        assert u10[2] > limit and u11[2] < -limit
+        assert (client.states[11][2][2], client.states[12][2][2]) == (limit, -limit)
         expected = [int(c) for c in sim.saturation_counts]
         assert [int(d[SimDiag.per_joint(SimDiag.SATURATION, j)]) for j in JOINT_NAMES] == expected
         assert expected == [0, 0, 2, 0, 0, 0]
@@ -348,7 +351,7 @@ def test_command_timeout_holds_then_brakes_a_moving_joint(rclpy_context, start_n
     ("initial", "push", "joint", "pattern"),
     [
         (Q0, np.array([0.0, 0.0, 60.0, 0.0, 0.0, 0.0]), "joint3", r"joint3 velocity [\d.]+ rad/s > 2"),
-        (np.array([0.0, -0.0872, 0.3490, -0.3490, 1.70, 0.0]), np.array([0.0, 0.0, 0.0, 0.0, 5.0, 0.0]), "joint5",
+        (np.r_[Q0[:4], 1.70, Q0[5]], np.array([0.0, 0.0, 0.0, 0.0, 5.0, 0.0]), "joint5",
          r"joint5 position 1\.7\d* rad > 1\.745"),
     ],
     ids=["velocity", "position"],

@@ -11,6 +11,7 @@ import re
 import numpy as np
 import pytest
 
+from config_data import load_effort_limits_nm, load_table_ii
 from gpc_msgs_py.contract import JOINT_NAMES, SimDiag
 from puma_sim.dynamics import ArmDynamics, ArmSimulator
 from puma_sim.robot import load_robot
@@ -18,7 +19,8 @@ from puma_sim.run_health import LatencyHistogram, RunLimits, judge_run
 from puma_sim.safety import BRAKE_NATURAL_FREQUENCY_RAD_S, SafetyLayer, SafetyTrip
 from puma_sim.stepping import SimStepper
 
-Q0 = np.array([0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0])
+Q0 = np.array(load_table_ii().initial_rad)
+TAU_MAX = np.array(load_effort_limits_nm())
 DT = 1e-3
 T0 = 100.0
 
@@ -193,8 +195,8 @@ def test_the_safety_layer_is_transparent_below_the_limits(dyn) -> None:
     [
         (Q0, [0, 0, 60.0, 0, 0, 0], "joint3", r"joint3 velocity 2\.0\d* rad/s > 2$"),
         (Q0, [0, 0, -60.0, 0, 0, 0], "joint3", r"joint3 velocity -2\.0\d* rad/s < -2$"),
-        ([0.0, -0.0872, 0.3490, -0.3490, 1.74, 0.0], [0, 0, 0, 0, 2.0, 0], "joint5", r"joint5 position 1\.745\d* rad > 1\.7453$"),
-        ([0.0, -0.0872, 0.3490, -0.3490, -1.74, 0.0], [0, 0, 0, 0, -2.0, 0], "joint5", r"joint5 position -1\.745\d* rad < -1\.7453$"),
+        (np.r_[Q0[:4], 1.74, Q0[5]], [0, 0, 0, 0, 2.0, 0], "joint5", r"joint5 position 1\.745\d* rad > 1\.7453$"),
+        (np.r_[Q0[:4], -1.74, Q0[5]], [0, 0, 0, 0, -2.0, 0], "joint5", r"joint5 position -1\.745\d* rad < -1\.7453$"),
     ],
 )
 def test_the_safety_layer_trips_at_the_first_state_beyond_a_limit_and_stops_the_arm(dyn, q0, push, joint, detail) -> None:
@@ -266,9 +268,9 @@ def test_saturation_is_one_function_for_node_and_offline(dyn) -> None:
     """A command beyond the limit is applied at it and counted per joint, through ArmSimulator.step."""
     sim = ArmSimulator(dyn, dt_s=DT, q0_rad=Q0)
     safety = SafetyLayer(sim)
-    cmd = np.array([0.0, 500.0, -500.0, 24.2, 1e9, -np.inf])
+    cmd = np.array([0.0, 500.0, -500.0, TAU_MAX[3], 1e9, -np.inf])
     applied = safety.step(sim, cmd)
-    np.testing.assert_array_equal(applied, [0.0, 186.4, -89.4, 24.2, 20.1, -21.3])
+    np.testing.assert_array_equal(applied, [0.0, TAU_MAX[1], -TAU_MAX[2], TAU_MAX[3], TAU_MAX[4], -TAU_MAX[5]])
     np.testing.assert_array_equal(sim.saturation_counts, [0, 1, 1, 0, 1, 1])
     assert sim.saturated_last_step
     np.testing.assert_array_equal(sim.last_saturated_command_nm, cmd)

@@ -87,7 +87,7 @@ def test_payload_sweep(offline_run, mode: str) -> None:
 SMALL_GRID = {"duration": 1.0, "grid": {"mode": ["nr", "rls"], "puma_sim:payload_mass": [0.0, 10.0]}}
 
 
-def test_sweep_path_writes_one_row_per_point(tmp_path: Path) -> None:
+def test_sweep_path_writes_one_row_per_point(tmp_path: Path, effort_limits_nm: tuple[float, ...]) -> None:
     sweep = tmp_path / "sweep.yaml"
     sweep.write_text(yaml.safe_dump(SMALL_GRID))
     out = tmp_path / "out" / "sweep.csv"
@@ -108,4 +108,4 @@ def test_sweep_path_writes_one_row_per_point(tmp_path: Path) -> None:
         assert row["track_max_run_rad"] <= PAYLOAD_BOUNDS[row["mode"]][1]
         assert row["track_max_run_rad"] >= 1e-5, "off-nominal payload: the start cannot be bumpless"
         assert row["time_at_limit_s"] == 0.0
-        assert 60.0 <= row["effort_max_abs_nm"] <= 186.4
+        assert 60.0 <= row["effort_max_abs_nm"] <= max(effort_limits_nm)

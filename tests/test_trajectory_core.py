@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 from trajectory_msgs.msg import JointTrajectory
 
+from config_data import TableII
 from gpc_msgs_py.trajectory import GRID_BLOCK, ReferenceTrajectory, TrajectoryError
 from trajectory_publisher.profiles import (
     CubicProfile, PlanRequest, ProfileError, QuinticProfile, SinusoidProfile, SplineProfile, StepProfile,
-    TrajectoryPlanner, TrapezoidProfile, load_joint_limits, load_waypoints, profiles_to_msg, profiles_to_trajectory,
+    TrajectoryPlanner, TrapezoidProfile, load_joint_limits, load_waypoints, plan_request_from_parameters, profiles_to_msg,
+    profiles_to_trajectory,
 )
 
-PAPER_Q0 = [0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0]
-PAPER_QD = [0.1745, 0.0, 0.5235, -0.1745, 0.3490, 0.6981]
 CONFIG = Path(__file__).resolve().parents[1] / "src" / "trajectory_publisher" / "config"
 START_NS = 250_000_000
 
@@ -314,27 +314,34 @@ def test_multi_joint_grid_keeps_every_joint_exact() -> None:
 
 
 # ---------------------------------------------------------------------------- planner
-def test_paper_configuration_plans_table_ii(planner) -> None:
-    tr = planner.plan(PlanRequest(profile="quintic", start_positions=PAPER_Q0, goal_positions=PAPER_QD,
+def test_paper_configuration_plans_table_ii(table_ii: TableII, planner) -> None:
+    tr = planner.plan(PlanRequest(profile="quintic", start_positions=table_ii.initial_rad, goal_positions=table_ii.desired_rad,
                                   move_time_s=2.0, start_time_s=0.0))
     p0, v0, a0 = tr.state_at_ns(0)
-    np.testing.assert_allclose(p0, PAPER_Q0, atol=1e-15)
+    np.testing.assert_allclose(p0, table_ii.initial_rad, atol=1e-15)
     np.testing.assert_array_equal(v0, 0.0)
     for t_ns in (2_000_000_000, 10_000_000_000):
         p, v, a = tr.state_at_ns(t_ns)
-        np.testing.assert_allclose(p, PAPER_QD, atol=1e-15)
+        np.testing.assert_allclose(p, table_ii.desired_rad, atol=1e-15)
         np.testing.assert_array_equal(v, 0.0)
     assert tr.end_time_ns == 2_000_000_000
 
 
 @pytest.mark.parametrize("kind", ["cubic", "trapezoid", "sinusoid", "step"])
-def test_planner_builds_every_profile(planner, kind: str) -> None:
-    req = PlanRequest(profile=kind, start_positions=PAPER_Q0, goal_positions=PAPER_QD, move_time_s=3.0,
+def test_planner_builds_every_profile(table_ii: TableII, planner, kind: str) -> None:
+    req = PlanRequest(profile=kind, start_positions=table_ii.initial_rad, goal_positions=table_ii.desired_rad, move_time_s=3.0,
                       start_time_s=1.0, max_velocity=1.0, max_acceleration=2.0, step_delay_s=0.5)
     tr = planner.plan(req)
     assert tr.start_time_ns == 1_000_000_000
     if kind != "sinusoid":
-        np.testing.assert_allclose(tr.state_at_ns(20_000_000_000)[0], PAPER_QD, atol=1e-12)
+        np.testing.assert_allclose(tr.state_at_ns(20_000_000_000)[0], table_ii.desired_rad, atol=1e-12)
+
+
+def test_the_node_defaults_are_table_ii(table_ii: TableII) -> None:
+    """The publisher's default start and goal are the paper's, as ``config/paper.yaml`` states them."""
+    req = plan_request_from_parameters({})
+    assert tuple(req.start_positions) == table_ii.initial_rad
+    assert tuple(req.goal_positions) == table_ii.desired_rad
 
 
 def test_planner_spline_from_example_file(planner) -> None:
@@ -348,7 +355,7 @@ def test_planner_spline_from_example_file(planner) -> None:
 
 @pytest.mark.parametrize("change, match", [
     (dict(profile="zigzag"), "profile='zigzag' is not one of"),
-    (dict(goal_positions=PAPER_QD[:5]), "goal_positions has 5 values but joints has 6"),
+    (dict(goal_positions=[0.0] * 5), "goal_positions has 5 values but joints has 6"),
     (dict(start_positions=[0.0, float("nan"), 0, 0, 0, 0]), "start_positions for joint2=nan is not finite"),
     (dict(goal_positions=[0.0, 1.0, 0, 0, 0, 0]), r"joint2 reaches 1 rad at t=2 s, above its limit 0.785398"),
     (dict(goal_positions=[-3.0, 0, 0, 0, 0, 0]), "joint1 reaches -3 rad .* below its limit -2.79253"),
@@ -357,8 +364,8 @@ def test_planner_spline_from_example_file(planner) -> None:
     (dict(profile="spline"), "needs waypoints_file"),
     (dict(profile="spline", waypoints_file="/nonexistent/w.yaml"), "cannot be read"),
 ])
-def test_planner_refuses_bad_requests(planner, change: dict, match: str) -> None:
-    base = dict(profile="quintic", start_positions=PAPER_Q0, goal_positions=PAPER_QD, move_time_s=2.0)
+def test_planner_refuses_bad_requests(table_ii: TableII, planner, change: dict, match: str) -> None:
+    base = dict(profile="quintic", start_positions=table_ii.initial_rad, goal_positions=table_ii.desired_rad, move_time_s=2.0)
     with pytest.raises(ProfileError, match=match):
         planner.plan(PlanRequest(**{**base, **change}))
 
@@ -386,11 +393,11 @@ def test_bad_waypoint_files_are_refused(tmp_path: Path, planner, text: str, matc
     ("quintic", 700_000_000), ("trapezoid", 400_000_000), ("trapezoid", 1_200_000_000),
     ("cubic", 1_500_000_000), ("sinusoid", 2_345_678_901), ("quintic", 5_000_000_000), ("quintic", 100_000_000),
 ])
-def test_replan_is_continuous_in_position_velocity_acceleration(planner, kind: str, t_ns: int) -> None:
-    old = planner.plan(PlanRequest(profile=kind, start_positions=PAPER_Q0, goal_positions=PAPER_QD, move_time_s=3.0,
+def test_replan_is_continuous_in_position_velocity_acceleration(table_ii: TableII, planner, kind: str, t_ns: int) -> None:
+    old = planner.plan(PlanRequest(profile=kind, start_positions=table_ii.initial_rad, goal_positions=table_ii.desired_rad, move_time_s=3.0,
                                    start_time_s=0.2, max_velocity=1.0, max_acceleration=2.0,
                                    sinusoid_amplitude=0.05))
-    new = planner.replan(old, t_ns, PAPER_Q0, 2.5)
+    new = planner.replan(old, t_ns, table_ii.initial_rad, 2.5)
     assert new.start_time_ns == t_ns and new.end_time_ns == t_ns + 2_500_000_000
     for x_old, x_new in zip(old.state_at_ns(t_ns), new.state_at_ns(t_ns)):
         np.testing.assert_allclose(x_new, x_old, atol=1e-12, rtol=0)
@@ -400,18 +407,18 @@ def test_replan_is_continuous_in_position_velocity_acceleration(planner, kind: s
     after = new.sample_positions(j, t_ns, 1_000_000, 3)
     seq = np.r_[before, after]
     assert np.max(np.abs(np.diff(seq, 2))) < 1e-5
-    np.testing.assert_allclose(new.state_at_ns(new.end_time_ns)[0], PAPER_Q0, atol=1e-12)
+    np.testing.assert_allclose(new.state_at_ns(new.end_time_ns)[0], table_ii.initial_rad, atol=1e-12)
 
 
-def test_replan_refuses_wrong_goal_length(planner) -> None:
-    old = planner.plan(PlanRequest(start_positions=PAPER_Q0, goal_positions=PAPER_QD))
+def test_replan_refuses_wrong_goal_length(table_ii: TableII, planner) -> None:
+    old = planner.plan(PlanRequest(start_positions=table_ii.initial_rad, goal_positions=table_ii.desired_rad))
     with pytest.raises(ProfileError, match="goal_positions has 2 values"):
         planner.replan(old, 0, [0.0, 1.0], 2.0)
 
 
-def test_limits_come_from_the_robot_file(limits) -> None:
+def test_limits_come_from_the_robot_file(table_ii: TableII, limits) -> None:
     assert limits.joint_names == ("joint1", "joint2", "joint3", "joint4", "joint5", "joint6")
-    assert np.all(limits.position_min_rad < PAPER_Q0) and np.all(np.asarray(PAPER_QD) < limits.position_max_rad)
+    assert np.all(limits.position_min_rad < table_ii.initial_rad) and np.all(np.asarray(table_ii.desired_rad) < limits.position_max_rad)
     from puma_sim.robot import load_robot
 
     robot = load_robot()

@@ -10,6 +10,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from config_data import TableII
 from gpc_msgs_py.contract import CLOCK_TOPIC, REFERENCE_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC
 from gpc_msgs_py.executables import resolve_executable
 from gpc_msgs_py.messages import ns_to_stamp, stamp_to_ns
@@ -19,7 +20,6 @@ from rostest_utils import wait_until
 
 pytestmark = pytest.mark.ros
 
-PAPER_Q0 = [0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0]
 NEW_GOAL = [0.05, -0.05, 0.40, -0.30, 0.10, 0.20]
 
 
@@ -31,7 +31,8 @@ def _double(name: str, value: float) -> ParameterMsg:
     return ParameterMsg(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value))
 
 
-def test_late_subscriber_gets_latched_trajectory_and_replan_is_continuous(rclpy_context, start_node) -> None:
+def test_late_subscriber_gets_latched_trajectory_and_replan_is_continuous(rclpy_context, start_node,
+                                                                          table_ii: TableII) -> None:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -55,7 +56,7 @@ def test_late_subscriber_gets_latched_trajectory_and_replan_is_continuous(rclpy_
         wait_until(lambda: len(received) >= 1, 20.0, "the latched trajectory", spin)
         first = ReferenceTrajectory.from_msg(received[0])
         assert first.start_time_ns == 500_000_000 and first.end_time_ns == 3_500_000_000
-        np.testing.assert_allclose(first.state_at_ns(0)[0], PAPER_Q0)
+        np.testing.assert_allclose(first.state_at_ns(0)[0], table_ii.initial_rad)
 
         # Sim time 1.7 s: mid-move, so velocity and acceleration are non-zero at the switch.
         t_switch_ns = 1_700_000_000

@@ -9,6 +9,7 @@ import pinocchio as pin
 import pytest
 from numpy.testing import assert_allclose
 
+from config_data import load_effort_limits_nm
 from puma_sim.robot import RobotDescription, build_pinocchio_model, load_robot
 from puma_sim.urdf import (
     BASE_LINK,
@@ -25,6 +26,8 @@ from puma_sim.urdf import (
 
 REPO_URDF = Path(__file__).resolve().parents[1] / "src" / "puma_sim" / "urdf" / "puma560.urdf"
 N_STATES = 50
+EFFORT_1 = f'effort="{load_effort_limits_nm()[0]:g}"'
+EFFORT_3 = f'effort="{load_effort_limits_nm()[2]:g}"'
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +49,8 @@ def test_puma_urdf_check_and_write(tmp_path: Path, urdf_text: str) -> None:
     assert main(["-o", str(out)]) == 0
     assert out.read_bytes() == urdf_text.encode("utf-8")
     assert main(["-o", str(out), "--check"]) == 0
-    out.write_text(urdf_text.replace('effort="97.6"', 'effort="97.7"'), encoding="utf-8")
+    assert EFFORT_1 in urdf_text
+    out.write_text(urdf_text.replace(EFFORT_1, 'effort="1000"', 1), encoding="utf-8")
     assert main(["-o", str(out), "--check"]) == 1
 
 
@@ -124,8 +128,8 @@ def test_urdf_model_without_payload_or_armature_differs(urdf_text: str, robot: R
     (lambda t: t.replace('<robot name="puma560">', '<model name="puma560">').replace("</robot>", "</model>"), "expected <robot>"),
     (lambda t: t.replace('<parent link="link2"/>', '<parent link="link1"/>', 1), r"joints 'joint[23]' and 'joint[23]' are on different branches: .* not a serial chain"),
     (lambda t: t.replace('type="revolute"', 'type="fixed"'), "has no revolute joint"),
-    (lambda t: t.replace(' effort="89.4"', "", 1), r"joint 'joint3' has no <limit effort=\.\.\.>"),
-    (lambda t: t.replace('effort="89.4"', 'effort="0"', 1), "joint 'joint3' <limit effort=0> must be > 0"),
+    (lambda t: t.replace(" " + EFFORT_3, "", 1), r"joint 'joint3' has no <limit effort=\.\.\.>"),
+    (lambda t: t.replace(EFFORT_3, 'effort="0"', 1), "joint 'joint3' <limit effort=0> must be > 0"),
     (lambda t: t.replace('velocity="2"', 'velocity="fast"', 1), "joint 'joint1' <limit velocity='fast'> is not a number"),
     (lambda t: t.replace('upper="2.792526803190927"', 'upper="-3"', 1), "joint 'joint1' <limit lower=-2.79253> must be < upper=-3"),
     (lambda t: t.replace('<mass value="17.4"/>', '<mass value="heavy"/>'), "link 'link2' inertial mass value='heavy' must be 1 finite number"),

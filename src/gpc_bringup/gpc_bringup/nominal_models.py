@@ -29,6 +29,7 @@ import numpy as np
 import yaml
 
 from gpc_bringup.params_file import ParamFileError, node_parameters
+from gpc_msgs_py.contract import CONTROLLER_NAMESPACE, SIM_NODE
 from gpc_msgs_py.executables import share_file
 
 GENERATED_KEYS = ("model.a", "model.b", "u_init", "u_min", "u_max")
@@ -53,13 +54,13 @@ def compute_nominal_models(config_path: Path) -> dict[str, dict[str, Any]]:
     from puma_sim.setup_from_parameters import MODEL_PARAMETER_DEFAULTS, robot_from_parameters
 
     doc = yaml.safe_load(Path(config_path).read_text())
-    sim = node_parameters(doc, "puma_sim")
+    sim = node_parameters(doc, SIM_NODE)
     for key in ("dt", "initial_positions", "payload_mass"):
         if key not in sim:
             raise ParamFileError(f"puma_sim.ros__parameters.{key} is missing from {config_path}")
     robot = robot_from_parameters(sim)
     dyn = ArmDynamics(robot, armature=bool(sim.get("armature", MODEL_PARAMETER_DEFAULTS["armature"])), friction=False)
-    q0 = np.asarray(sim["initial_positions"], dtype=float)
+    q0 = [float(v) for v in sim["initial_positions"]]
     inertia = np.diag(dyn.mass_matrix(q0))
     gravity = dyn.gravity_torque(q0)
     out: dict[str, dict[str, Any]] = {}
@@ -82,15 +83,17 @@ def _fmt(value: Any) -> str:
 
 
 def render(config_text: str, models: dict[str, dict[str, Any]]) -> str:
-    """Rewrite the ``# generated`` lines of each ``gpc_<joint>`` block with ``models``."""
+    """Rewrite the ``# generated`` lines of each ``/gpc/<joint>`` block with ``models``."""
     lines = config_text.splitlines(keepends=True)
     block: str | None = None
     seen: dict[str, set[str]] = {j: set() for j in models}
     pattern = re.compile(r"^(\s+)([\w.]+):\s*(.*?)(\s*#\s*generated.*)$")
+    prefix = CONTROLLER_NAMESPACE + "/"
     for n, line in enumerate(lines):
         if line and not line[0].isspace() and line.rstrip().endswith(":"):
             name = line.strip()[:-1]
-            block = name[len("/gpc/"):] if name.startswith("/gpc/") and name[len("/gpc/"):] in models else None
+            joint = name.removeprefix(prefix)
+            block = joint if joint != name and joint in models else None
             continue
         m = pattern.match(line.rstrip("\n"))
         if block and m and m.group(2) in GENERATED_KEYS:
@@ -101,7 +104,7 @@ def render(config_text: str, models: dict[str, dict[str, Any]]) -> str:
     for joint, keys in seen.items():
         missing = {"model.b", "u_init", "u_min", "u_max"} - keys
         if missing:
-            raise ParamFileError(f"block /gpc/{joint} lacks '# generated' lines for {sorted(missing)}")
+            raise ParamFileError(f"block {prefix}{joint} lacks '# generated' lines for {sorted(missing)}")
     return "".join(lines)
 
 

@@ -100,7 +100,7 @@ class NodeNotAnswering(ParamClientError):
 
 
 def normalize_node_name(name: str) -> str:
-    """Return ``name`` as a fully qualified node name (``gpc_joint2`` -> ``/gpc_joint2``).
+    """Return ``name`` as a fully qualified node name (``gpc/joint2`` -> ``/gpc/joint2``).
 
     Raises
     ------

@@ -24,7 +24,8 @@ topic                        type                               QoS             
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Final
+from types import MappingProxyType
+from typing import Final, Mapping
 
 JOINT_NAMES: Final[tuple[str, ...]] = ("joint1", "joint2", "joint3", "joint4", "joint5", "joint6")
 
@@ -42,14 +43,15 @@ ROBOT_DESCRIPTION_TOPIC: Final = "/robot_description"
 TF_TOPIC: Final = "/tf"
 """The arm's link transforms (tf2_msgs/TFMessage), published by robot_state_publisher."""
 
+JOINT_STATE_TYPE: Final = "sensor_msgs/msg/JointState"
+
 BASE_FRAME: Final = "base_link"
 FLANGE_FRAME: Final = "flange"
 
 
 def status_topic(joint: str) -> str:
     """Return the status topic of the controller of ``joint``, ``/gpc/<joint>/status``."""
-    check_joint_name(joint)
-    return f"/gpc/{joint}/status"
+    return f"{controller_node(joint)}/status"
 
 
 def check_joint_name(joint: str) -> str:
@@ -73,6 +75,22 @@ def controller_node(joint: str) -> str:
     """Return the fully qualified name of the controller of ``joint``, ``/gpc/<joint>``."""
     check_joint_name(joint)
     return f"{CONTROLLER_NAMESPACE}/{joint}"
+
+
+TOPIC_TYPES: Final[Mapping[str, str]] = MappingProxyType({
+    JOINT_STATES_TOPIC: JOINT_STATE_TYPE,
+    EFFORT_COMMANDS_TOPIC: JOINT_STATE_TYPE,
+    REFERENCE_TRAJECTORY_TOPIC: "trajectory_msgs/msg/JointTrajectory",
+    REFERENCE_STATES_TOPIC: JOINT_STATE_TYPE,
+    **{status_topic(j): JOINT_STATE_TYPE for j in JOINT_NAMES},
+    CLOCK_TOPIC: "rosgraph_msgs/msg/Clock",
+    FLANGE_POSE_TOPIC: "geometry_msgs/msg/PoseStamped",
+    TRUE_JOINT_STATES_TOPIC: JOINT_STATE_TYPE,
+    DIAGNOSTICS_TOPIC: "diagnostic_msgs/msg/DiagnosticArray",
+    ROBOT_DESCRIPTION_TOPIC: "std_msgs/msg/String",
+    TF_TOPIC: "tf2_msgs/msg/TFMessage",
+})
+"""Message type (``package/msg/Name``) of every topic of the stack: the topic table above, as data."""
 
 
 @dataclass(frozen=True)
