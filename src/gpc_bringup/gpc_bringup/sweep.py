@@ -198,9 +198,9 @@ def _known_parameters(node: str) -> list[str]:
 
         return [*MODEL_PARAMETER_DEFAULTS, "duration"]
     if node == TRAJECTORY_NODE:
-        from trajectory_publisher.profiles import PARAMETER_DEFAULTS
+        from trajectory_publisher.parameters import PLAN_PARAMETERS
 
-        return [*PARAMETER_DEFAULTS, "joints", "robot_file"]
+        return [*PLAN_PARAMETERS, "joints", "robot_file"]
     from gpc_controller.parameters import PARAMETERS
 
     return [p for p in PARAMETERS if p != "mode"]
@@ -242,9 +242,9 @@ def _base_value(params: Any, node: str, param: str) -> Any:
 
         return params.sim.get(param, MODEL_PARAMETER_DEFAULTS.get(param, 10.0))
     if node == TRAJECTORY_NODE:
-        from trajectory_publisher.profiles import PARAMETER_DEFAULTS
+        from trajectory_publisher.parameters import PARAMETERS as TRAJECTORY_PARAMETERS
 
-        return params.trajectory.get(param, PARAMETER_DEFAULTS.get(param))
+        return params.trajectory.get(param, TRAJECTORY_PARAMETERS[param].default)
     from gpc_controller.parameters import parameter_default
 
     block = params.controllers[JOINT_NAMES[0] if node.endswith("*") else node.rsplit("/", 1)[1]]
@@ -376,15 +376,15 @@ def load_sweep(path: str | Path, config: Sequence[str | Path], *, duration_s: fl
         pick = dict(zip(map(str, order), combo))
         mode = modes[pick["mode"]] if mode_swept else modes[0]
         overrides: dict[str, dict[str, Any]] = {}
-        values: list[tuple[str, Any]] = []
+        point_values: list[tuple[str, Any]] = []
         for a in axes:
             i = pick[a.key]
             overrides.setdefault(a.node, {})[a.param] = a.run_values[i]
-            values.append((a.key, a.values[i]))
-        point_id = _digest([mode, [(k, cell(v)) for k, v in values]])[:16]
+            point_values.append((a.key, a.values[i]))
+        point_id = _digest([mode, [(k, cell(v)) for k, v in point_values]])[:16]
         tasks.append(PointTask(index=index, point_id=point_id, mode=mode, overrides=overrides,
                                duration_s=None if duration is None else float(duration), config=layers,
-                               values=tuple(values)))
+                               values=tuple(point_values)))
     digest = _digest({"grid": [(k, [cell(v) for v in (modes if k == "mode" else by_key[str(k)].values)])
                                for k in order],
                       "duration": duration, "config": layers})
@@ -601,7 +601,7 @@ class DaskEngine:
 
         if self.workers == 0:
             notify(f"the scheduler {self.address} has no workers yet; the points wait for one")
-        by_key: dict[str, PointTask] = {}
+        by_key: dict[Any, PointTask] = {}  # keyed by the futures' keys
         for task in tasks:
             fut = self.client.submit(run_point, task, pure=False, key=f"gpc-sweep-{task.point_id}-{os.urandom(4).hex()}")
             by_key[fut.key] = task
