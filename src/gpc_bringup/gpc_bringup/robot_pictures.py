@@ -17,7 +17,7 @@ import sys
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -33,7 +33,7 @@ class Visual:
     origin: np.ndarray
     shape: str
     size: tuple[float, ...]
-    rgba: tuple[float, float, float, float]
+    rgba: tuple[float, ...]
 
 
 def _pose(el: ET.Element | None) -> np.ndarray:
@@ -41,15 +41,28 @@ def _pose(el: ET.Element | None) -> np.ndarray:
     if el is not None:
         xyz = [float(v) for v in (el.get("xyz") or "0 0 0").split()]
         rpy = [float(v) for v in (el.get("rpy") or "0 0 0").split()]
-        t[:3, :3] = quaternion_to_matrix(quaternion_from_rpy(*rpy))
+        t[:3, :3] = quaternion_to_matrix(list(quaternion_from_rpy(*rpy)))
         t[:3, 3] = xyz
     return t
 
 
+def _numbers(el: ET.Element, attr: str) -> tuple[float, ...]:
+    text = el.get(attr)
+    if text is None:
+        raise ValueError(f"URDF <{el.tag}> has no {attr}=...")
+    return tuple(float(v) for v in text.split())
+
+
 def urdf_visuals(urdf: str) -> list[Visual]:
-    """The cylinders and boxes of every link's ``<visual>`` elements (meshes and spheres are skipped)."""
+    """The cylinders and boxes of every link's ``<visual>`` elements (meshes and spheres are skipped).
+
+    Raises
+    ------
+    ValueError
+        A cylinder without ``radius`` or ``length``, or a box without ``size``.
+    """
     root = ET.fromstring(urdf)
-    colours = {}
+    colours: dict[str | None, tuple[float, ...]] = {}
     for m in root.findall("material"):
         c = m.find("color")
         if c is not None:
@@ -64,12 +77,12 @@ def urdf_visuals(urdf: str) -> list[Visual]:
             rgba = colours.get(mat.get("name") if mat is not None else None, (0.7, 0.7, 0.7, 1.0))
             cyl, box = geom.find("cylinder"), geom.find("box")
             if cyl is not None:
-                shape, size = "cylinder", (float(cyl.get("radius")), float(cyl.get("length")))
+                shape, size = "cylinder", (*_numbers(cyl, "radius"), *_numbers(cyl, "length"))
             elif box is not None:
-                shape, size = "box", tuple(float(v) for v in box.get("size").split())
+                shape, size = "box", _numbers(box, "size")
             else:
                 continue
-            out.append(Visual(link.get("name"), _pose(vis.find("origin")), shape, size, rgba))
+            out.append(Visual(link.get("name", ""), _pose(vis.find("origin")), shape, size, rgba))
     return out
 
 
@@ -87,17 +100,17 @@ def _box_faces(size: Sequence[float]) -> np.ndarray:
     return np.array([[c[i] for i in face] for face in idx])
 
 
-def draw_arm(ax, tree: KinematicTree, visuals: Sequence[Visual], q: Sequence[float], *, alpha: float = 1.0,
+def draw_arm(ax: Any, tree: KinematicTree, visuals: Sequence[Visual], q: Sequence[float] | np.ndarray, *, alpha: float = 1.0,
              tint: tuple[float, float, float] | None = None) -> None:
     """Draw the arm at positions ``q`` on a 3D axes (``tint`` replaces the URDF colours, e.g. for a ghost)."""
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    poses = tree.link_poses(q)
+    poses = tree.link_poses(list(q))
     for v in visuals:
         t = poses[v.link] @ v.origin
         colour = (*(tint or v.rgba[:3]), alpha)
         if v.shape == "cylinder":
-            x, y, z = _cylinder_mesh(*v.size)
+            x, y, z = _cylinder_mesh(v.size[0], v.size[1])
             pts = t[:3, :3] @ np.stack([x.ravel(), y.ravel(), z.ravel()]) + t[:3, 3:4]
             ax.plot_surface(*(p.reshape(x.shape) for p in pts), color=colour, linewidth=0, shade=True)
             for end in (0, 1):  # caps

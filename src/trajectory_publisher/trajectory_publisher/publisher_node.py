@@ -28,6 +28,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -69,7 +70,7 @@ class TrajectoryPublisherNode(Node):
 
         self._pub = self.create_publisher(JointTrajectory, REFERENCE_TRAJECTORY_TOPIC, LATCHED_QOS)
         self._state_pub = self.create_publisher(JointState, REFERENCE_STATES_TOPIC, STATE_QOS)
-        self._stream_timer = None
+        self._stream_timer: Timer | None = None
         self._set_stream_rate(float(self.get_parameter("stream_rate").value))
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._after_set)
