@@ -34,6 +34,7 @@ import yaml
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 
+from gpc_bringup.errors import NodeNotAnswering, ParamClientError
 from gpc_msgs_py.contract import EXIT_CONFIG_ERROR as EXIT_USAGE, EXIT_OK, EXIT_RUN_FAILED as EXIT_REJECTED
 
 CALL_ATTEMPTS = 3
@@ -89,14 +90,6 @@ _ValueLoader.add_implicit_resolver(
                 |[-+]?\.(?:inf|Inf|INF)
                 |\.(?:nan|NaN|NAN))$""", re.X),
     list("-+0123456789."))
-
-
-class ParamClientError(RuntimeError):
-    """The target node did not answer, or answered something unusable."""
-
-
-class NodeNotAnswering(ParamClientError):
-    """No parameter service of the node became available within the timeout."""
 
 
 def normalize_node_name(name: str) -> str:
