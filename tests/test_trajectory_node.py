@@ -99,6 +99,8 @@ def test_late_subscriber_gets_latched_trajectory_and_replan_is_continuous(rclpy_
         # Streamed reference: advancing sim time drives the stream timer.
         states: list[JointState] = []
         node.create_subscription(JointState, REFERENCE_STATES_TOPIC, states.append, STATE_QOS)
+        for bad in (-1.0, float("nan"), float("inf")):
+            assert not call([_double("stream_rate", bad)])[0].successful, f"stream_rate={bad} was accepted"
         assert call([_double("stream_rate", 100.0)])[0].successful
         clock = {"t": t_switch_ns}
 

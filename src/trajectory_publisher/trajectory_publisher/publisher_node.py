@@ -39,8 +39,7 @@ from gpc_msgs_py.qos import LATCHED_QOS, STATE_QOS
 from gpc_msgs_py.trajectory import NS_PER_S, ReferenceTrajectory, TrajectoryError
 from trajectory_publisher.parameters import PARAMETERS, PLAN_PARAMETERS
 from trajectory_publisher.profiles import (
-    MAX_MOVE_TIME_S, PAPER_DESIRED_RAD, PAPER_INITIAL_RAD, PlanRequest, TrajectoryPlanner, load_joint_limits,
-    plan_request_from_parameters,
+    MAX_MOVE_TIME_S, PlanRequest, TrajectoryPlanner, load_joint_limits, plan_request_from_parameters,
 )
 
 _REPLAN_KEYS = frozenset({"goal_positions", "move_time", "replan_time"})
@@ -92,10 +91,6 @@ class TrajectoryPublisherNode(Node):
         overrides = {p.name: p.value for p in params}
         keys = set(overrides)
         try:
-            if "stream_rate" in overrides:
-                rate = float(overrides["stream_rate"])
-                if not math.isfinite(rate) or rate < 0.0:
-                    return SetParametersResult(successful=False, reason=f"stream_rate={rate!r} Hz must be >= 0")
             if keys & _PLAN_KEYS and keys <= _REPLAN_KEYS | {"stream_rate"}:
                 t_ns = self._replan_time_ns(overrides)
                 active = self._active(t_ns)
@@ -176,4 +171,4 @@ if __name__ == "__main__":
     main()
 
 
-__all__ = ["TrajectoryPublisherNode", "main", "PAPER_INITIAL_RAD", "PAPER_DESIRED_RAD"]
+__all__ = ["TrajectoryPublisherNode", "main"]
