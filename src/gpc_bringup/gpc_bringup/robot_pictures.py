@@ -121,7 +121,7 @@ def draw_arm(ax: Any, tree: KinematicTree, visuals: Sequence[Visual], q: Sequenc
             ax.add_collection3d(Poly3DCollection(list(faces), facecolor=colour, edgecolor=(0, 0, 0, 0.15 * alpha), linewidth=0.3))
 
 
-def _setup_axes(ax, title: str) -> None:
+def _setup_axes(ax: Any, title: str) -> None:
     ax.set_xlim(-0.2, 0.7)
     ax.set_ylim(-0.3, 0.6)
     ax.set_zlim(-0.45, 0.45)

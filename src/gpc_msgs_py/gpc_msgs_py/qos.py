@@ -16,7 +16,8 @@ STATE_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
-"""Simulator output streams: ``/joint_states``, ``/flange_pose``, ``/reference_states``."""
+"""State streams: the simulator's ``/joint_states``, ``/flange_pose`` and ``/sim/true_joint_states``, the
+trajectory publisher's ``/reference_states``."""
 
 COMMAND_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
@@ -28,7 +29,7 @@ LATCHED_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
-"""The reference trajectory: a late-joining or restarted controller still receives it."""
+"""``/reference_trajectory`` and ``/robot_description``: a late-joining or restarted node still receives them."""
 
 STATUS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,

@@ -36,7 +36,7 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 import yaml
@@ -44,6 +44,9 @@ from numpy.typing import ArrayLike
 
 from gpc_msgs_py.trajectory import NS_PER_S, ReferenceTrajectory
 from trajectory_publisher.errors import InfeasibleProfileError, ProfileError, ProfileFileError
+
+if TYPE_CHECKING:
+    from trajectory_msgs.msg import JointTrajectory
 
 PROFILES: tuple[str, ...] = ("quintic", "cubic", "trapezoid", "spline", "sinusoid", "step")
 MAX_MOVE_TIME_S = 1.0e6
@@ -402,7 +405,7 @@ def profiles_to_trajectory(profiles: Sequence[Profile], start_time_ns: int) -> R
     return ReferenceTrajectory.from_knots_ns([p.name for p in profiles], start_time_ns, t_ns, pos, vel, acc)
 
 
-def profiles_to_msg(profiles: Sequence[Profile], start_time_ns: int):
+def profiles_to_msg(profiles: Sequence[Profile], start_time_ns: int) -> JointTrajectory:
     """``profiles_to_trajectory(...).to_msg()``: the ``JointTrajectory`` the publisher sends."""
     return profiles_to_trajectory(profiles, start_time_ns).to_msg()
 
