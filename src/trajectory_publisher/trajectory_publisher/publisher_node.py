@@ -28,6 +28,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -38,8 +39,7 @@ from gpc_msgs_py.qos import LATCHED_QOS, STATE_QOS
 from gpc_msgs_py.trajectory import NS_PER_S, ReferenceTrajectory, TrajectoryError
 from trajectory_publisher.parameters import PARAMETERS, PLAN_PARAMETERS
 from trajectory_publisher.profiles import (
-    MAX_MOVE_TIME_S, PAPER_DESIRED_RAD, PAPER_INITIAL_RAD, PlanRequest, TrajectoryPlanner, load_joint_limits,
-    plan_request_from_parameters,
+    MAX_MOVE_TIME_S, PlanRequest, TrajectoryPlanner, load_joint_limits, plan_request_from_parameters,
 )
 
 _REPLAN_KEYS = frozenset({"goal_positions", "move_time", "replan_time"})
@@ -69,7 +69,7 @@ class TrajectoryPublisherNode(Node):
 
         self._pub = self.create_publisher(JointTrajectory, REFERENCE_TRAJECTORY_TOPIC, LATCHED_QOS)
         self._state_pub = self.create_publisher(JointState, REFERENCE_STATES_TOPIC, STATE_QOS)
-        self._stream_timer = None
+        self._stream_timer: Timer | None = None
         self._set_stream_rate(float(self.get_parameter("stream_rate").value))
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._after_set)
@@ -91,10 +91,6 @@ class TrajectoryPublisherNode(Node):
         overrides = {p.name: p.value for p in params}
         keys = set(overrides)
         try:
-            if "stream_rate" in overrides:
-                rate = float(overrides["stream_rate"])
-                if not math.isfinite(rate) or rate < 0.0:
-                    return SetParametersResult(successful=False, reason=f"stream_rate={rate!r} Hz must be >= 0")
             if keys & _PLAN_KEYS and keys <= _REPLAN_KEYS | {"stream_rate"}:
                 t_ns = self._replan_time_ns(overrides)
                 active = self._active(t_ns)
@@ -175,4 +171,4 @@ if __name__ == "__main__":
     main()
 
 
-__all__ = ["TrajectoryPublisherNode", "main", "PAPER_INITIAL_RAD", "PAPER_DESIRED_RAD"]
+__all__ = ["TrajectoryPublisherNode", "main"]
