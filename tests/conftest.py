@@ -9,8 +9,8 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from config_data import TableII, load_effort_limits_nm, load_table_ii  # noqa: E402
-from rostest_utils import NodeProcess, reserve_domain, ros_env  # noqa: E402
+from config_data import TableII, load_effort_limits_nm, load_table_ii
+from rostest_utils import NodeProcess, reserve_domain, ros_env
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -59,7 +59,7 @@ def rclpy_context(ros_domain: int, tmp_path: Path, monkeypatch: pytest.MonkeyPat
             try:
                 if type(obj) is not weakref.ProxyType and isinstance(obj, Node) and obj.context is ctx:
                     obj.destroy_node()
-            except Exception:  # noqa: BLE001 - a dead weak proxy, or a node already destroyed
+            except Exception:  # a dead weak proxy, or a node already destroyed
                 pass
         ctx.try_shutdown()
         ctx.destroy()

@@ -12,7 +12,7 @@ from numpy.testing import assert_allclose
 
 from gpc_bringup.foxglove_bridge import parse_args
 from gpc_msgs_py.bag.schema import message_definition
-from gpc_msgs_py.contract import JOINT_NAMES, JOINT_STATES_TOPIC, ROBOT_DESCRIPTION_TOPIC, TF_TOPIC
+from gpc_msgs_py.contract import JOINT_NAMES, JOINT_STATES_TOPIC, ROBOT_DESCRIPTION_TOPIC, TF_TOPIC, TOPIC_TYPES
 from gpc_msgs_py.executables import resolve_executable
 from gpc_msgs_py.messages import make_joint_state
 from gpc_msgs_py.qos import STATE_QOS
@@ -137,9 +137,8 @@ def _check_session(client: FoxgloveClient, pub: Any) -> None:
     wait_until(lambda: wanted <= set(client.channels), 30.0, "the bridge to advertise /joint_states, /tf and /robot_description",
                poll=client.pump)
     assert client.server_info.get("name") == "gpc foxglove_bridge"
-    types = {"sensor_msgs/msg/JointState": JOINT_STATES_TOPIC, "tf2_msgs/msg/TFMessage": TF_TOPIC,
-             "std_msgs/msg/String": ROBOT_DESCRIPTION_TOPIC}
-    for msgtype, topic in types.items():
+    for topic in sorted(wanted):
+        msgtype = TOPIC_TYPES[topic]
         ch = client.channels[topic]
         assert (ch["encoding"], ch["schemaName"], ch["schemaEncoding"]) == ("cdr", msgtype, "ros2msg")
         assert ch["schema"] == message_definition(msgtype)
@@ -157,7 +156,7 @@ def _check_session(client: FoxgloveClient, pub: Any) -> None:
     wait_until(lambda: len(client.messages.get(1, [])) >= N_STATES and client.messages.get(2), 30.0,
                f"{N_STATES} joint states and the robot description at the client", poll=client.pump)
     store = get_typestore(Stores.ROS2_JAZZY)
-    states = [store.deserialize_cdr(payload, "sensor_msgs/msg/JointState") for _t, payload in client.messages[1]]
+    states = [store.deserialize_cdr(payload, TOPIC_TYPES[JOINT_STATES_TOPIC]) for _t, payload in client.messages[1]]
     assert len(states) == N_STATES
     assert [s.header.stamp.sec * 10**9 + s.header.stamp.nanosec for s in states] == [10**6 * k for k in range(N_STATES)]
     assert all(list(s.name) == list(JOINT_NAMES) for s in states)

@@ -24,11 +24,10 @@ from typing import Any, Mapping
 import yaml
 
 from gpc_bringup.errors import ExperimentConfigError
+from gpc_bringup.topology import STACK_NODES, parameter_tables as _tables
 from gpc_msgs_py.contract import CONTROLLER_NAMESPACE, SIM_NODE, TRAJECTORY_NODE
 from gpc_msgs_py.params import ParamSpec, ParamTable, UnknownParameterError, check_known, closest
 from gpc_msgs_py.params_file import ParamFileError, key_matches, name_segments, node_parameters
-
-from gpc_bringup.topology import STACK_NODES, parameter_tables as _tables  # noqa: E402,F401
 
 CONTROLLERS: tuple[str, ...] = tuple(n for n in STACK_NODES if n.startswith(CONTROLLER_NAMESPACE + "/"))
 

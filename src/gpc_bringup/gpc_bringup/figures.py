@@ -11,10 +11,10 @@ from typing import Callable, Sequence
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from gpc_bringup.rundata import RunData  # noqa: E402
+from gpc_bringup.rundata import RunData
 
 MAX_PLOT_POINTS = 4000
 DPI = 110

@@ -117,7 +117,7 @@ def parse_value(text: str) -> ParameterValue:
     string). ``.nan``/``.inf`` parse as doubles (YAML spelling); ``nan`` stays a string.
     """
     try:
-        data: Any = yaml.load(text, Loader=_ValueLoader)  # noqa: S506 - a SafeLoader subclass
+        data: Any = yaml.load(text, Loader=_ValueLoader)  # _ValueLoader is a SafeLoader subclass
     except yaml.YAMLError:
         data = text
     value = ParameterValue()
