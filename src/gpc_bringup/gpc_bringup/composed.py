@@ -14,7 +14,9 @@ robot_state_publisher and the trajectory publisher. As ``ros2_control`` runs its
 control loop's process, the controllers and robot_state_publisher are *in-loop*: the simulator's loop
 (:meth:`puma_sim.sim_node.PumaSimNode.run_loop`, on its own thread) hands them each state directly and
 publishes their commands as one ``/effort_commands`` message per state; no state or command goes
-through the middleware inside the loop. The main thread spins every node on one ``EventsExecutor``
+through the middleware inside the loop, and these nodes run on the wall clock (``use_sim_time`` false: the
+states carry the simulated stamps; only the stamps of their own diagnostics are wall time). The main
+thread spins every node on one ``EventsExecutor``
 (parameters, services, the trajectory, ``/clock``) until the simulator's ``done`` is set; then each
 node's ``close()`` runs. The recorder runs in its own process, as ``ros2 bag record`` does, on the
 other core (the launcher starts it first; ``--no-recorder`` starts without waiting for one).
@@ -242,12 +244,18 @@ def run_composed(params_file: Path, *, gate_from_graph: bool = True, start_timeo
     executor = EventsExecutor()
     code = 0
     try:
-        def build(name: str, overrides: list[Parameter] | None = None, **extra: Any) -> Any:
+        def build(name: str, overrides: list[Parameter] | None = None, *, in_loop: bool = False) -> Any:
             cls = _load_class(NODE_CLASSES[name])
             kwargs: dict[str, Any] = {"cli_args": node_cli_args(params_file, name), "use_global_arguments": False}
+            overrides = list(overrides or [])
+            if in_loop:
+                # The loop hands these nodes the simulator's stamps; a /clock subscription each would cost
+                # the executor a reception per node per /clock and the loop the GIL meanwhile.
+                overrides.append(Parameter("use_sim_time", Parameter.Type.BOOL, False))
+                kwargs["in_loop"] = True
             if overrides:
                 kwargs["parameter_overrides"] = overrides
-            n = cls(**kwargs, **extra)
+            n = cls(**kwargs)
             nodes.append(n)
             executor.add_node(n)
             return n
