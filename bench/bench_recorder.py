@@ -8,8 +8,10 @@ to the last message, over the messages it took, is its cost per message. Prints 
     python bench/bench_recorder.py [--rate 2000] [--seconds 5]
 
 Variants: ``drop`` (the stand-in recorder of ``bench/stand_in_nodes.py``: raw subscription, no
-work), ``mcap_none`` and ``mcap_zstd`` (``mcap_recorder`` with compression none / zstd). The bag's
-message count is checked against what was published.
+work), ``mcap_none`` and ``mcap_zstd`` (``mcap_recorder`` with compression none / zstd), run in
+turn ``--rounds`` times (medians reported: the machine is shared). The bag's message count is
+checked against what was published. ``writer_only`` is :class:`gpc_msgs_py.bag.BagWriter`'s
+``write`` alone, in this process, on the same message's CDR bytes.
 """
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ import argparse
 import json
 import os
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -64,6 +67,7 @@ def _cpu_s(pid: int) -> float:
 
 
 def one(variant: str, rate: float, seconds: float, env: dict[str, str], tmp: Path) -> dict[str, Any]:
+    tmp.mkdir(parents=True, exist_ok=True)
     bag = tmp / f"bag_{variant}"
     if variant == "drop":
         cmd = [sys.executable, str(Path(__file__).resolve().parent / "stand_in_nodes.py"), "recorder"]
@@ -102,23 +106,55 @@ def one(variant: str, rate: float, seconds: float, env: dict[str, str], tmp: Pat
     return out
 
 
+def writer_only(compression: str, path: Path, n: int = 20_000) -> float:
+    """µs of CPU per :meth:`BagWriter.write` of one six-joint JointState's CDR, ``n`` messages."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from gpc_msgs_py.bag import BagWriter
+
+    msg = JointState(name=[f"joint{i}" for i in range(1, 7)], position=[1e-3] * 6, velocity=[2e-3] * 6,
+                     effort=[3.0] * 6)
+    cdr = serialize_message(msg)
+    writer = BagWriter(str(path), compression=None if compression == "none" else compression)
+    writer.add_topic("/joint_states", "sensor_msgs/msg/JointState", [])
+    write = writer.write
+    t0 = time.process_time()
+    for k in range(n):
+        write("/joint_states", cdr, 1_000_000 * k, 1_000_000 * k)
+    cpu = time.process_time() - t0
+    writer.close()
+    return round(1e6 * cpu / n, 2)
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rate", type=float, default=2000.0)
     p.add_argument("--seconds", type=float, default=5.0)
     p.add_argument("--variants", nargs="+", default=["drop", "mcap_none", "mcap_zstd"])
+    p.add_argument("--rounds", type=int, default=3)
     args = p.parse_args()
     from gpc_bringup.supervisor import reserve_domain
 
     with reserve_domain() as domain, tempfile.TemporaryDirectory(prefix="bench_recorder_") as tmp:
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                    PYTHONUNBUFFERED="1", ROS_LOG_DIR=tmp, ROS_HOME=tmp)
-        result = {"rate_hz": args.rate, "seconds": args.seconds,
-                  **{v: one(v, args.rate, args.seconds, env, Path(tmp)) for v in args.variants}}
-    drop = result.get("drop", {}).get("cpu_us_per_msg")
+        runs: dict[str, list[dict[str, Any]]] = {v: [] for v in args.variants}
+        for k in range(args.rounds):
+            for v in args.variants:
+                runs[v].append(one(v, args.rate, args.seconds, env, Path(tmp) / f"r{k}"))
+        writer = {c: writer_only(c, Path(tmp) / f"writer_{c}") for c in ("none", "zstd")}
+    result: dict[str, Any] = {"rate_hz": args.rate, "seconds": args.seconds, "rounds": args.rounds}
+    for v, rs in runs.items():
+        result[v] = {"cpu_us_per_msg_median": statistics.median(r["cpu_us_per_msg"] for r in rs),
+                     "cpu_us_per_msg": [r["cpu_us_per_msg"] for r in rs],
+                     "sent": [r["sent"] for r in rs], "received": [r["received"] for r in rs],
+                     "publish_rate_hz": [r["publish_rate_hz"] for r in rs]}
+    drop = result.get("drop", {}).get("cpu_us_per_msg_median")
     for v in args.variants:
         if v != "drop" and drop:
-            result[v]["over_drop"] = round(result[v]["cpu_us_per_msg"] / drop, 2)
+            result[v]["over_drop"] = round(result[v]["cpu_us_per_msg_median"] / drop, 2)
+    result["writer_only_us_per_msg"] = writer
     print(json.dumps(result, indent=2))
     return 0
 

@@ -19,6 +19,7 @@ messages per step, no work) in separate processes. It prints JSON::
   (graph guard, start settle).
 - ``peak_rss_mb``: ``VmHWM`` of each node's process, polled from ``/proc`` while it runs (pids from
   the launcher's ``processes.json``).
+- ``recorded``: messages per topic in the run's bag (the stand-in recorder's count for the ceiling).
 - ``cpu_us_per_step``: CPU time (user + system) of each thread, per simulated step, over the
   steady middle of stepping (the first and last 15 % of the stepping window left out), from
   ``/proc/<pid>/task/*/stat``; threads of one name summed.
@@ -112,6 +113,13 @@ def live(exe: Path, out: Path, mode: str, duration: float, config: Path, compose
         "launcher_wall_s": round(total, 2), "launcher_minus_stepping_s": round(total - timing["stepping_wall_s"], 2),
         "rtf_source": timing["rtf_source"],
     }
+    try:
+        from gpc_msgs_py.bag.reader import BagReader
+
+        with BagReader(run_dir / "bag") as reader:
+            result["recorded"] = {t: info.count for t, info in sorted(reader.topics.items())}
+    except (OSError, ValueError) as exc:
+        result["recorded"] = {"error": str(exc)}
     log = run_dir / "logs" / ("composed.log" if composed else "puma_sim.log")
     end = _finished_epoch(log)
     if end is not None:
@@ -201,6 +209,8 @@ def main() -> int:
     p.add_argument("--out", type=Path, default=None, help="work directory (default: a temporary one)")
     p.add_argument("--ceiling-status-every", type=int, default=0,
                    help="also run the ceiling with one aggregated status per N states (0 = not)")
+    p.add_argument("--ceiling-rounds", type=int, default=1,
+                   help="with --ceiling-status-every: A/B rounds (per-step status, then every N), in turn")
     p.add_argument("--no-cold", action="store_true", help="skip the cold start-up run")
     args = p.parse_args()
     config = args.config or share_file("gpc_bringup", "config/paper.yaml")
@@ -217,6 +227,15 @@ def main() -> int:
         result["ceiling"] = ceiling(args.duration)
         if args.ceiling_status_every:
             result["ceiling_status_every"] = ceiling(args.duration, args.ceiling_status_every)
+            rounds = [{"status_every_1": result["ceiling"], f"status_every_{args.ceiling_status_every}":
+                       result["ceiling_status_every"]}]
+            for _ in range(args.ceiling_rounds - 1):
+                rounds.append({"status_every_1": ceiling(args.duration),
+                               f"status_every_{args.ceiling_status_every}": ceiling(args.duration, args.ceiling_status_every)})
+            result["ceiling_status_ab"] = [
+                {k: {"rtf": round(v["rtf"], 4), "cpu_us_per_step": v["cpu_us_per_step"].get("all_processes_us"),
+                     "recorder_us_per_step": v["cpu_us_per_step"].get("per_process_us", {}).get("recorder")}
+                 for k, v in r.items() if "rtf" in v} for r in rounds]
         for mode in modes:
             proc = live(exe, work / f"processes_{mode}", mode, args.duration, config, composed=False)
             comp = live(exe, work / f"composed_{mode}", mode, args.duration, config, composed=True)

@@ -11,7 +11,8 @@ stack exchanges. One role per process, like the main job::
   joints on ``/joint_states``, ``/clock`` every ``clock_every`` states and ``/flange_pose`` every
   ``pose_every``; steps when all six controllers answered the state (lockstep), from the command
   callback that completes the set; ``/diagnostics`` at 1 Hz. It waits for every subscriber (six
-  controllers, the recorder, the state publisher) and 0.2 s more, then runs ``steps`` steps and prints
+  controllers and the state publisher on the states, the recorder on every stream, every sim-time
+  node on ``/clock``) and 0.2 s more, then runs ``steps`` steps and prints
   one JSON line: ``{"steps", "sim_time_s", "stepping_wall_s", "rtf"}``.
 - ``controller <joint>`` (``/gpc/<joint>``): answers each state with one ``JointState`` on
   ``/effort_commands`` (stamped with the state's stamp) and one status ``JointState`` on
@@ -23,8 +24,8 @@ stack exchanges. One role per process, like the main job::
   ``/robot_description``; sends a prebuilt ``TFMessage`` of 7 transforms on ``/tf`` every
   10th state (100 Hz of simulated time at 1 kHz); ``/diagnostics`` at 1 Hz.
 - ``recorder`` (``/mcap_recorder``): discovers topics every 0.2 s and subscribes to every one in raw
-  mode with rosbag2's adapted QoS (as ``mcap_recorder`` does) and drops the bytes; on stop it prints
-  one JSON line of the messages it took per topic.
+  mode with rosbag2's adapted QoS (as ``mcap_recorder`` does) and drops the bytes; on stop it takes
+  what is still queued, then prints one JSON line of the messages it took per topic.
 
 Every node but the recorder runs on simulation time (``use_sim_time``), as in the main job, and
 all spin as the stack's nodes do (:func:`gpc_msgs_py.node_runtime.run_node`).
@@ -142,18 +143,20 @@ class SimStandIn(Node):
                 self.finished_at = time.monotonic()
 
     def _ready(self) -> bool:
-        if self.js_pub.get_subscription_count() < len(JOINT_NAMES) + 2:
+        """Every subscriber of the main job is matched: six controllers, the state publisher, the recorder."""
+        def nodes_on(topic: str) -> list[str]:
+            return [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in self.get_subscriptions_info_by_topic(topic)]
+
+        on_states = nodes_on(JOINT_STATES_TOPIC)
+        if sum(n.startswith("/gpc/") for n in on_states) < len(JOINT_NAMES) or "/robot_state_publisher" not in on_states:
             return False
         if self.count_publishers(EFFORT_COMMANDS_TOPIC) < len(JOINT_NAMES):
             return False
-        # every sim-time node and the recorder on /clock; the recorder on every other topic
-        if self.count_subscribers(CLOCK_TOPIC) < len(JOINT_NAMES) + 4:
+        recorded = (JOINT_STATES_TOPIC, CLOCK_TOPIC, EFFORT_COMMANDS_TOPIC, FLANGE_POSE_TOPIC, TF_TOPIC,
+                    *(status_topic(j) for j in JOINT_NAMES))
+        if not all("/mcap_recorder" in nodes_on(t) for t in recorded):
             return False
-        if self.count_subscribers(EFFORT_COMMANDS_TOPIC) < 2 or self.count_subscribers(FLANGE_POSE_TOPIC) < 1:
-            return False
-        if self.count_subscribers(TF_TOPIC) < 1:
-            return False
-        return all(self.count_subscribers(status_topic(j)) >= 1 for j in JOINT_NAMES)
+        return self.count_subscribers(CLOCK_TOPIC) >= len(JOINT_NAMES) + 4  # every sim-time node, the recorder
 
     def _on_watchdog(self) -> None:
         now = time.monotonic()
@@ -255,6 +258,15 @@ class RecorderStandIn(Node):
                 count[0] += 1
             self.subs[name] = self.create_subscription(msg_class, name, on_message, adapted_qos(
                 [p.qos_profile for p in pubs]), raw=True)
+
+    drain_timeout_s = 8.0
+
+    def drain_pending(self) -> bool:
+        """True while messages still arrive after a stop (run_node keeps spinning, as for mcap_recorder)."""
+        total = sum(c[0] for c in self.counts.values())
+        changed = total != getattr(self, "_drained", -1)
+        self._drained = total
+        return changed
 
     def close(self) -> None:
         print(json.dumps({"recorded": {t: c[0] for t, c in sorted(self.counts.items())}}), flush=True)
