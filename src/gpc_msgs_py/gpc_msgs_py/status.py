@@ -254,6 +254,7 @@ class StatusAggregator:
         return self._steps
 
     def _emit(self) -> JointState:
+        assert self._last is not None, "_emit follows an add"
         stamp_ns, code, J, it, converged, st, u, du, reference, error, trace_P, fallback, theta = self._last
         msg = self._msg
         if len(theta) != self._n_theta:
