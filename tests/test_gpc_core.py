@@ -505,3 +505,43 @@ def test_t_attenuates_measurement_noise(mode: str) -> None:
     q_rms_t, u_std_t = _noisy_hold((-1.8, 0.81), mode)
     assert q_rms_t < 2e-4  # within 2 counts
     assert q_rms_t < 0.5 * q_rms_1 and u_std_t < 0.2 * u_std_1
+
+
+# ---------------------------------------------------------------- errors and estimator retuning
+def test_errors_share_one_hierarchy_and_the_old_import_paths() -> None:
+    from gpc_controller import errors
+    from gpc_controller.joint_loop import CatchUpError
+    from gpc_controller.limits import EffortLimitError
+    from gpc_controller.minimizers import SolverError
+
+    for exc in (GPCConfigError, ModelError, RLSError, CatchUpError, EffortLimitError, SolverError):
+        assert issubclass(exc, errors.GPCError) and issubclass(exc, ValueError)
+        assert getattr(errors, exc.__name__) is exc
+    assert issubclass(SolverError, ArithmeticError)
+
+
+@pytest.mark.parametrize(("changes", "match"), [
+    ({"theta0": np.array([1.0, 0.0, 2.0])}, r"theta0 has 3 entries; the estimator has 4"),
+    ({"theta0": np.array([1.0, 0.0, 0.0, 2.0])}, r"prior b0=0"),
+    ({"forgetting": 1.5}, r"forgetting=1.5 must be in \(0, 1\]"),
+    ({"delta": 0.0}, r"delta=0.0 must be > 0"),
+])
+def test_rls_retune_refuses_bad_settings(changes: dict, match: str) -> None:
+    est = RLSEstimator(np.array([2.0, -1.0, 1e-3, 1e-3]), 2)
+    args = {"theta0": np.array([2.0, -1.0, 2e-3, 2e-3]), "forgetting": 0.9, "delta": 1e-3, "trace_max": None,
+            "dead_zone": 0.0, "b0_min_ratio": 0.1, **changes}
+    with pytest.raises(RLSError, match=match):
+        est.retune(**args)
+
+
+def test_rls_retune_keeps_the_estimate_and_takes_the_settings() -> None:
+    est = RLSEstimator(np.array([2.0, -1.0, 1e-3, 1e-3]), 2)
+    est.update(np.array([1e-3, 0.0, 1.0, 0.0]), 0.5)
+    theta, P = est.theta.copy(), est.P.copy()
+    est.retune(np.array([2.0, -1.0, -2e-3, 2e-3]), 0.9, 1e-3, None, 1e-9, 0.5)
+    np.testing.assert_array_equal(est.theta, theta)
+    np.testing.assert_array_equal(est.P, P)
+    assert (est.mu, est.trace_max, est.dead_zone, est.b0_min_ratio) == (0.9, 4 / 1e-3, 1e-9, 0.5)
+    est.reset()
+    np.testing.assert_array_equal(est.theta, [2.0, -1.0, -2e-3, 2e-3])
+    np.testing.assert_array_equal(est.P, np.eye(4) / 1e-3)
