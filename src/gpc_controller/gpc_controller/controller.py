@@ -454,12 +454,21 @@ class JointGPC:
             self.last_u_nm = u
             return GPCStep(u, float(out[1]), float(out[2]), int(out[4]), bool(out[5]), (time.perf_counter() - t0) * 1e6,
                            fx.theta, self._trace_fixed, bool(out[3]))
-        status = kernels.filter_and_estimate(y_rad, *self._step_args(), self._adaptive, est.theta, est.P, est.theta0,
-                                             est.kernel_settings, out)
+        if self._rls_mode:
+            status = kernels.adaptive_step(y_rad, yr, u0, *self._step_args(), est.theta, est.P, est.theta0,
+                                           est.kernel_settings, self._na, self._tp_a, self._N1, self._N2, self._lam,
+                                           self._u_min, self._u_max, self._G, self._f, out)
+            solved = status != kernels.RLS_SKIPPED
+        else:
+            status = kernels.filter_and_estimate(y_rad, *self._step_args(), True, est.theta, est.P, est.theta0,
+                                                 est.kernel_settings, out)
+            solved = False
         est.count(status)
         fx = self._quiet_model(est, status != kernels.RLS_SKIPPED)
         trace_P = float(out[6])
-        if fx is not None:
+        if solved:
+            theta = est.theta.copy()
+        elif fx is not None:
             theta = fx.theta
             kernels.fixed_solve(self._yf, self._duf, yr, self._N1, self._N2, u0, self._rls_mode, *fx.kernel_args[7:],
                                 self._U, self._tc_a, out)

@@ -1101,6 +1101,22 @@ def fixed_step(y: float, yr: np.ndarray, u0: float, tc: np.ndarray, yf: np.ndarr
                 tc, out)
 
 
+@njit(cache=True)
+def adaptive_step(y: float, yr: np.ndarray, u0: float, tc: np.ndarray, yf: np.ndarray, dyf: np.ndarray,
+                  duf: np.ndarray, d: int, theta: np.ndarray, P: np.ndarray, theta0: np.ndarray, rp: np.ndarray,
+                  na: int, tp: np.ndarray, N1: int, N2: int, lam: np.ndarray, umin: float, umax: float,
+                  G: np.ndarray, f: np.ndarray, out: np.ndarray) -> int:
+    """The RLS-mode step: :func:`filter_and_estimate`, then, if theta was updated, :func:`adaptive_solve`.
+
+    Returns the RLS outcome; after :data:`RLS_SKIPPED` nothing was solved (the caller picks the model:
+    the precomputed matrices of a still estimate, or :func:`adaptive_solve`).
+    """
+    status = filter_and_estimate(y, tc, yf, dyf, duf, d, True, theta, P, theta0, rp, out)
+    if status != RLS_SKIPPED:
+        adaptive_solve(theta, na, d, tp, yf, duf, yr, N1, N2, lam, u0, umin, umax, G, f, out)
+    return status
+
+
 def warm() -> None:
     """Compile every kernel (numba caches them on disk) by running one small RLS and one N-R loop."""
     from gpc_controller.controller import GPCConfig, JointGPC
