@@ -133,6 +133,28 @@ def live(exe: Path, out: Path, mode: str, duration: float, config: Path, compose
     return result
 
 
+def realtime_composed(exe: Path, out: Path, mode: str, duration: float, config: Path) -> dict[str, Any]:
+    """``gpc_experiment --realtime --composed`` at the config's rate: wall pace, misses, latency, tracking."""
+    args = [str(exe), "--mode", mode, "--duration", str(duration), "--allow-short", "--config", str(config),
+            "--out", str(out), "--realtime", "--composed"]
+    r = subprocess.run(args, capture_output=True, text=True)
+    report_file = out / "report.json"
+    if not report_file.is_file():
+        return {"exit_code": r.returncode, "error": "no report.json", "stderr_tail": r.stderr[-2000:]}
+    report = json.loads(report_file.read_text())
+    timing = report["extra"]["timing"][mode]
+    run = report[mode]
+    status = timing.get("sim_status", {})
+    return {
+        "exit_code": r.returncode, "valid": run.get("valid"), "invalid_reasons": run.get("invalid_reasons"),
+        "sim_time_s": timing["sim_time_s"], "stepping_wall_s": timing["stepping_wall_s"],
+        "wall_over_sim": timing["stepping_wall_s"] / timing["sim_time_s"] if timing["sim_time_s"] else None,
+        "deadline_misses": status.get("deadline_misses"), "overruns": status.get("overruns"),
+        "latency_us": {k: status.get(f"latency_us.{k}") for k in ("p50", "p99", "max")},
+        "track_max_rad": max(j["track_max_run_rad"] for j in run["joints"].values()),
+    }
+
+
 def ceiling(duration: float, status_every: int = 0) -> dict[str, Any]:
     """The stand-in nodes (no work) in separate processes: their RTF, RSS and CPU per thread."""
     from gpc_bringup.supervisor import reserve_domain
@@ -212,6 +234,7 @@ def main() -> int:
     p.add_argument("--ceiling-rounds", type=int, default=1,
                    help="with --ceiling-status-every: A/B rounds (per-step status, then every N), in turn")
     p.add_argument("--no-cold", action="store_true", help="skip the cold start-up run")
+    p.add_argument("--no-realtime", action="store_true", help="skip the --realtime --composed run")
     args = p.parse_args()
     config = args.config or share_file("gpc_bringup", "config/paper.yaml")
     exe = resolve_executable("gpc_bringup", "gpc_experiment")
@@ -240,9 +263,11 @@ def main() -> int:
             proc = live(exe, work / f"processes_{mode}", mode, args.duration, config, composed=False)
             comp = live(exe, work / f"composed_{mode}", mode, args.duration, config, composed=True)
             off = offline(config, mode, args.duration)
+            rt = None if args.no_realtime else realtime_composed(exe, work / f"realtime_composed_{mode}", mode,
+                                                                 args.duration, config)
             rp, rc, rceil = proc.get("rtf"), comp.get("rtf"), result["ceiling"].get("rtf")
             result[mode] = {
-                "processes": proc, "composed": comp, "offline": off,
+                "processes": proc, "composed": comp, "offline": off, "realtime_composed": rt,
                 "composed_over_processes": rc / rp if rp and rc else None,
                 "processes_over_ceiling": rp / rceil if rp and rceil else None,
                 "startup_warm_s": {"processes": proc.get("startup_s"), "composed": comp.get("startup_s")},
