@@ -192,6 +192,14 @@ def test_compiled_step_refuses_a_command_of_the_wrong_length() -> None:
         sim.step(np.zeros(5))
 
 
+def test_compiled_step_takes_any_sequence_of_numbers() -> None:
+    fast, ref = (ArmSimulator(ArmDynamics(load_robot()), q0_rad=Q_INITIAL, compiled=c) for c in (True, False))
+    strided = np.arange(12.0)[::2] * 10.0
+    for cmd in (strided, [1, 2, 3, 4, 5, 6], np.arange(6, dtype=np.int64), tuple(strided)):
+        assert_array_equal(fast.step(cmd), ref.step(cmd))
+        assert_allclose(fast.qd_rad, ref.qd_rad, rtol=RTOL, atol=RTOL)
+
+
 def test_reset_restores_the_compiled_state() -> None:
     sim = ArmSimulator(ArmDynamics(load_robot()), q0_rad=Q_INITIAL, compiled=True)
     for _ in range(50):

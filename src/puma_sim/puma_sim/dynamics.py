@@ -339,7 +339,8 @@ class ArmSimulator:
 
     def _step_compiled(self, tau_cmd_nm: Sequence[float] | np.ndarray) -> np.ndarray:
         cmd = tau_cmd_nm
-        if type(cmd) is not np.ndarray or cmd.dtype != np.float64 or cmd.shape != self._q.shape:
+        if (type(cmd) is not np.ndarray or cmd.dtype != np.float64 or cmd.shape != self._q.shape
+                or not cmd.flags.c_contiguous):
             cmd = np.ascontiguousarray(cmd, dtype=float)
             if cmd.shape != self._q.shape:
                 raise ValueError(f"tau_cmd_nm has shape {cmd.shape}, expected ({self.nq},)")
