@@ -1,14 +1,16 @@
 """Compiled (numba) arm dynamics and simulator step, the fast path of :class:`puma_sim.dynamics.ArmSimulator`.
 
-No rclpy, no Pinocchio at step time. :func:`pack_model` reads a Pinocchio model once (joint placements,
-axes, inertias, armature, gravity), the limits and the integrator's settings into one array, which
-also holds the state; the kernels then evaluate
+No rclpy, no Pinocchio at step time. The arm's chain (joint placements, axes, inertias, armature,
+gravity) comes from its DH table (:func:`chain_from_dh`, no Pinocchio) or from a Pinocchio model
+(:func:`chain_from_pinocchio`, e.g. a URDF arm); :func:`pack_chain` puts it, the limits and the
+integrator's settings into one array, which also holds the state and the counts. The kernels evaluate
 
     (M(q) + diag(G^2 Jm)) qdd + C(q, qd) qd + g(q) = tau - tau_f(qd)
 
 (the seed paper's Eq. (20)-(21) with the drive train, :mod:`puma_sim.dynamics`) by Featherstone's
-articulated-body algorithm (Featherstone, *Rigid Body Dynamics Algorithms*, 2008, Table 7.1), the
-algorithm ``pinocchio.aba`` implements; Pinocchio stays the reference (``tests/test_sim_kernels.py``
+articulated-body algorithm (:func:`aba`; Featherstone, *Rigid Body Dynamics Algorithms*, 2008,
+Table 7.1), the algorithm ``pinocchio.aba`` implements, and its left-hand side by recursive
+Newton-Euler (:func:`rnea`, Table 5.1: the brake's gravity and mass matrix); Pinocchio stays the reference (``tests/test_sim_kernels.py``
 holds the two within 1e-12). Spatial vectors are ``[angular; linear]`` in the joint frame.
 
 :func:`sim_step` is one whole :meth:`ArmSimulator.step`: saturation at +-tau_max with its counts, the
