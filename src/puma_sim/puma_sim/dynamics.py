@@ -39,10 +39,13 @@ class ArmDynamics:
         Apply viscous plus smoothed Coulomb friction (:meth:`friction_torque`).
     coulomb_smoothing_rad_s : float
         Velocity scale ``eps`` of the Coulomb smoothing (> 0).
+    lazy_model : bool
+        Build the Pinocchio model (and import Pinocchio) on first use of :attr:`model` instead of now;
+        a URDF arm's is always built now (that checks the URDF).
     """
 
     def __init__(self, robot: RobotDescription, *, armature: bool = True, friction: bool = False,
-                 coulomb_smoothing_rad_s: float = 1e-2) -> None:
+                 coulomb_smoothing_rad_s: float = 1e-2, lazy_model: bool = False) -> None:
         if not (math.isfinite(coulomb_smoothing_rad_s) and coulomb_smoothing_rad_s > 0.0):
             raise ValueError(f"coulomb_smoothing_rad_s={coulomb_smoothing_rad_s!r} must be > 0")
         self.robot = robot
@@ -50,8 +53,8 @@ class ArmDynamics:
         self.armature = bool(armature)
         self.friction = bool(friction)
         self.coulomb_smoothing_rad_s = float(coulomb_smoothing_rad_s)
-        if robot.urdf:
-            _ = self.model  # a URDF arm is checked by building its model now
+        if robot.urdf or not lazy_model:
+            _ = self.model
         self._viscous = np.asarray(robot.viscous_nm_s_rad, dtype=float)
         self._c_pos = np.asarray(robot.coulomb_pos_nm, dtype=float)
         self._c_neg = np.asarray(robot.coulomb_neg_nm, dtype=float)
@@ -59,8 +62,8 @@ class ArmDynamics:
 
     @functools.cached_property
     def model(self) -> Any:
-        """The Pinocchio model (built, and Pinocchio imported, on first use: the compiled simulator of a
-        DH-table arm does not need it)."""
+        """The Pinocchio model (built now or, with ``lazy_model``, on first use: the compiled simulator of
+        a DH-table arm does not need it)."""
         if self.robot.urdf:
             from puma_sim.urdf import build_model_for_robot
 

@@ -117,7 +117,7 @@ def simulator_from_parameters(values: Mapping[str, Any], *, compiled: bool | Non
                 delay_steps=int(v("measurement.delay_steps")), seed=int(v("measurement.seed")))
         except ValueError as exc:
             raise SimParameterError(f"measurement: {exc}") from None
-    dynamics = ArmDynamics(robot, armature=bool(v("armature")), friction=bool(v("friction")))
+    dynamics = ArmDynamics(robot, armature=bool(v("armature")), friction=bool(v("friction")), lazy_model=compiled is not False)
     try:
         return ArmSimulator(dynamics, dt_s=float(v("dt")), q0_rad=q0, integrator=integrator, measurement=measurement,
                             compiled=compiled)
