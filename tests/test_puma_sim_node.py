@@ -88,6 +88,7 @@ class SimClient:
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diag, STATUS_QOS)
         self.executor = EventsExecutor(context=ctx)
         self.executor.add_node(self.node)
+        self.answered: set[int] = set()
 
     def command(self, k: int, q: np.ndarray) -> np.ndarray:
         """The full torque vector the client sends for state ``k`` at measured position ``q``."""
@@ -102,9 +103,12 @@ class SimClient:
         self.states.setdefault(k, (q, np.array(msg.velocity), np.array(msg.effort)))
         for bad in self.extra_before.pop(k, []):
             self.pub.publish(bad)
+        if k in self.answered:
+            return  # a state re-published while the answer was on its way: answered once, not again (stale)
         joints = list(self.answer(k))
         if not joints:
             return
+        self.answered.add(k)
         u = self.command(k, q)
         self.pub.publish(make_effort_command(joints, [u[JOINT_NAMES.index(j)] for j in joints], t))
 
