@@ -289,7 +289,7 @@ def run_data_from_bag(
         # topic (a rogue publisher's malformed messages) is not part of the run; a re-published state
         # (same stamp) is kept once.
         joints = tuple(JOINT_NAMES)
-        by_stamp: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
+        by_stamp: dict[int, tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]] = {}
         for _topic, msg, _log_ns, _pub_ns in reader.messages([JOINT_STATES_TOPIC]):
             if tuple(msg.name) != joints:
                 continue
@@ -315,9 +315,9 @@ def run_data_from_bag(
             tj = reader.joint_states(TRUE_JOINT_STATES_TOPIC)
             idx = _index_by_stamp(np.asarray(tj.t_ns, dtype=np.int64))
             cols = [list(tj.names).index(j) for j in joints]
-            rows = [idx.get(int(t)) for t in t_ns]
-            if all(r is not None for r in rows):
-                q_true = np.asarray(tj.position, dtype=float)[np.asarray(rows)][:, cols]
+            true_rows = [idx.get(int(t)) for t in t_ns]
+            if all(r is not None for r in true_rows):
+                q_true = np.asarray(tj.position, dtype=float)[np.asarray(true_rows)][:, cols]
 
         recovered = reader.recovered
         wanted = [REFERENCE_TRAJECTORY_TOPIC, EFFORT_COMMANDS_TOPIC, DIAGNOSTICS_TOPIC] + [status_topic(j) for j in joints]

@@ -17,23 +17,24 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Iterable, Iterator
+from typing import IO, Any, Iterable, Iterator, Literal, overload
 
 import numpy as np
 import yaml
 from mcap.reader import SeekingReader
+from mcap.records import Statistics
 from mcap.summary import Summary
 
 from gpc_msgs_py.bag.errors import BagError, BagFormatError, BagTopicError
 from gpc_msgs_py.bag.qos import parse_qos_profiles
 from gpc_msgs_py.bag.schema import normalize_msgtype
 from gpc_msgs_py.bag.writer import RECOVERED_KEY
+from gpc_msgs_py.contract import JOINT_STATE_TYPE
 from gpc_msgs_py.messages import stamp_to_ns
 
 MAGIC = b"\x89MCAP0\r\n"
 _FOOTER = struct.Struct("<BQQQI")  # opcode, record length, summary_start, summary_offset_start, crc
 _TAIL = _FOOTER.size + len(MAGIC)
-JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 
 
 @dataclass
@@ -71,7 +72,7 @@ class JointStateArrays:
 
 
 class McapFile:
-    """One validated MCAP file open for reading; ``summary`` holds schemas, channels, statistics."""
+    """One validated MCAP file open for reading: ``summary`` (schemas, channels) and its ``statistics``."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -80,7 +81,7 @@ class McapFile:
         except OSError as exc:
             raise BagFormatError(f"cannot open bag file {path}: {exc}") from None
         try:
-            self.summary = self._validate()
+            self.summary, self.statistics = self._validate()
         except BaseException:
             self._fh.close()
             raise
@@ -88,7 +89,7 @@ class McapFile:
     def _fail(self, what: str) -> BagFormatError:
         return BagFormatError(f"bag file {self.path} is {what}")
 
-    def _validate(self) -> Summary:
+    def _validate(self) -> tuple[Summary, Statistics]:
         fh = self._fh
         size = fh.seek(0, io.SEEK_END)
         if size < 2 * len(MAGIC) + _FOOTER.size:
@@ -122,18 +123,19 @@ class McapFile:
             raise self._fail(f"corrupt (summary unreadable: {type(exc).__name__}: {exc})") from None
         if summary is None or summary.statistics is None:
             raise self._fail("missing its summary or statistics")
+        statistics = summary.statistics
         for ci in summary.chunk_indexes:
             if ci.chunk_start_offset < len(MAGIC) or ci.chunk_start_offset + ci.chunk_length > summary_start:
                 raise self._fail(f"corrupt (chunk at {ci.chunk_start_offset}+{ci.chunk_length} beyond the data section)")
         for ch in summary.channels.values():
             if ch.schema_id not in summary.schemas:
                 raise self._fail(f"corrupt (channel {ch.topic!r} refers to missing schema {ch.schema_id})")
-        return summary
+        return summary, statistics
 
     def channel_counts(self) -> dict[str, int]:
         """Message count per topic from the statistics record."""
         out: dict[str, int] = {}
-        stats = self.summary.statistics
+        stats = self.statistics
         for cid, ch in self.summary.channels.items():
             out[ch.topic] = out.get(ch.topic, 0) + int(stats.channel_message_counts.get(cid, 0))
         return out
@@ -258,10 +260,21 @@ class BagReader:
         return topics
 
     # -- public API -------------------------------------------------------------------------------
+    @overload
+    def messages(self, topics: Iterable[str] | None = None, *, raw: Literal[False] = False,
+                 ) -> Iterator[tuple[str, Any, int, int]]: ...
+
+    @overload
+    def messages(self, topics: Iterable[str] | None = None, *, raw: Literal[True],
+                 ) -> Iterator[tuple[str, bytes, int, int]]: ...
+
     def messages(
         self, topics: Iterable[str] | None = None, *, raw: bool = False,
-    ) -> Iterator[tuple[str, object, int, int]]:
+    ) -> Iterator[tuple[str, Any, int, int]]:
         """Yield ``(topic, message or CDR bytes, log_time_ns, publish_time_ns)`` in log-time order.
+
+        The message is an instance of the topic's generated ROS class (typed ``Any``: the generated
+        classes ship no type information); with ``raw=True`` it is the CDR ``bytes``.
 
         Split files are merged by log time (ties keep file order).
         """

@@ -71,7 +71,7 @@ def _topic_of(channel: Channel, schema: Schema | None, where: Path) -> TopicReco
 
 def _from_finished(f: McapFile) -> _Recovered:
     s = f.summary
-    stats = s.statistics
+    stats = f.statistics
     rec = _Recovered(FileRecord(f.path.name))
     if stats.message_count:
         rec.file.start_ns, rec.file.end_ns = stats.message_start_time, stats.message_end_time

@@ -19,7 +19,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Mapping, Sequence
+from typing import IO, Any, Mapping, Sequence, cast
 
 from mcap.writer import CompressionType, IndexType, Writer
 
@@ -188,8 +188,10 @@ class McapFileWriter:
         self.path = path
         self.stream = WriteThroughFile(path)
         self.compression = compression
+        # Writer is typed for IO but calls only write, tell, flush and close; an io.RawIOBase would be
+        # wrapped in a BufferedWriter, which would hold back the bytes this file writes through.
         self.mcap = Writer(
-            self.stream, chunk_size=chunk_size, compression=_COMPRESSION[compression],
+            cast(IO[bytes], self.stream), chunk_size=chunk_size, compression=_COMPRESSION[compression],
             index_types=IndexType.ALL, use_chunking=True, enable_crcs=True,
         )
         self.mcap.start(profile=PROFILE, library=LIBRARY)
