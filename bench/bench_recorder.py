@@ -29,9 +29,9 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from proc_sampler import thread_cpu  # noqa: E402
+from proc_sampler import thread_cpu
 
-from gpc_msgs_py.executables import resolve_executable  # noqa: E402
+from gpc_msgs_py.executables import resolve_executable
 
 PUBLISHER = r'''
 import sys, time, rclpy

@@ -36,7 +36,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_flood import proc_memory_kb  # noqa: E402
+from bench_flood import proc_memory_kb
 
 
 def rss_kb() -> int:

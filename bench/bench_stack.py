@@ -41,10 +41,10 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from proc_sampler import ProcSampler  # noqa: E402
+from proc_sampler import ProcSampler
 
-from gpc_msgs_py.contract import JOINT_NAMES  # noqa: E402
-from gpc_msgs_py.executables import resolve_executable, share_file  # noqa: E402
+from gpc_msgs_py.contract import JOINT_NAMES
+from gpc_msgs_py.executables import resolve_executable, share_file
 
 ROOT = Path(__file__).resolve().parents[1]
 DT_S = 0.001

@@ -18,7 +18,7 @@ from typing import Callable, Sequence
 
 # One reservation scheme for tests and the launcher: the same lock directory, so a test and an
 # experiment running at once never share a domain.
-from gpc_bringup.supervisor import reserve_domain  # noqa: E402,F401
+from gpc_bringup.supervisor import reserve_domain  # noqa: F401
 
 
 def ros_env(domain: int, log_dir: Path) -> dict[str, str]:

@@ -50,7 +50,7 @@ def run_in_loop(ctx, sim, listener, timeout_s: float = 60.0) -> None:
     def loop() -> None:
         try:
             sim.run_loop()
-        except BaseException as exc:  # noqa: BLE001 - re-raised by the test thread
+        except BaseException as exc:  # re-raised by the test thread
             errors.append(exc)
 
     thread = threading.Thread(target=loop, daemon=True)

@@ -29,10 +29,10 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 
-from bench_flood import run_stack  # noqa: E402
-from gpc_bringup.offline import load_experiment, run_offline  # noqa: E402
-from gpc_bringup.supervisor import reserve_domain  # noqa: E402
-from gpc_msgs_py.contract import JOINT_NAMES  # noqa: E402
+from bench_flood import run_stack
+from gpc_bringup.offline import load_experiment, run_offline
+from gpc_bringup.supervisor import reserve_domain
+from gpc_msgs_py.contract import JOINT_NAMES
 
 pytestmark = pytest.mark.ros
 

@@ -282,7 +282,7 @@ def run_composed(params_file: Path, *, gate_from_graph: bool = True, start_timeo
         def loop() -> None:
             try:
                 sim.run_loop(lambda: stop["flag"])
-            except BaseException as exc:  # noqa: BLE001 - reported by the main thread
+            except BaseException as exc:  # reported by the main thread
                 loop_error.append(exc)
                 stop["flag"] = True
 
@@ -322,7 +322,7 @@ def run_composed(params_file: Path, *, gate_from_graph: bool = True, start_timeo
             if callable(close):
                 try:
                     close()
-                except Exception as exc:  # noqa: BLE001 - close every node even if one fails
+                except Exception as exc:  # close every node even if one fails
                     print(f"[composed] close() of {n.get_fully_qualified_name()} failed: {exc!r}", file=sys.stderr, flush=True)
         for n in nodes:
             executor.remove_node(n)

@@ -101,12 +101,12 @@ from gpc_msgs_py.contract import (
 from gpc_bringup.monitor import (  # noqa: F401  (re-exported)
     ProgressMonitor, SimProgress, diag_timing, parse_sim_diagnostics, sim_log_timing,
 )
-from gpc_bringup.supervise import (  # noqa: F401  (re-exported)
+from gpc_bringup.supervise import (
     GraphWatch, Interrupted, RunContext, RunFailed, RunInvalid, RunResult, StopFlag, failure_text, note_death,
     summary, supervise,
 )
 from gpc_bringup import supervise as _supervision
-from gpc_bringup.topology import NODE_EXECUTABLES  # noqa: F401  (re-exported)
+from gpc_bringup.topology import NODE_EXECUTABLES
 
 EXIT_USAGE = EXIT_CONFIG_ERROR
 MODES: tuple[str, ...] = ("nr", "rls")

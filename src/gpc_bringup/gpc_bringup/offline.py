@@ -27,7 +27,7 @@ import numpy as np
 from gpc_bringup.params_file import load_param_file, node_parameters
 from gpc_bringup.rundata import RunData
 from gpc_controller.controller import GPCConfig
-from gpc_msgs_py.contract import JOINT_NAMES, SIM_NODE, TRAJECTORY_NODE, controller_node  # noqa: F401
+from gpc_msgs_py.contract import JOINT_NAMES, SIM_NODE, TRAJECTORY_NODE, controller_node
 from gpc_msgs_py.status import STATUS_FIELDS
 from gpc_msgs_py.trajectory import ReferenceTrajectory
 

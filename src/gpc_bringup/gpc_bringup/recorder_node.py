@@ -318,7 +318,7 @@ def main(args: list[str] | None = None) -> None:
     """Console entry point: exit 0 on a clean close, ``EXIT_RUN_FAILED`` if a write failed."""
     made: list[McapRecorderNode] = []
 
-    def McapRecorderNode_(**kwargs: Any) -> McapRecorderNode:  # noqa: N802 - run_node names messages after it
+    def McapRecorderNode_(**kwargs: Any) -> McapRecorderNode:  # run_node names messages after it
         node = McapRecorderNode(**kwargs)
         made.append(node)
         return node

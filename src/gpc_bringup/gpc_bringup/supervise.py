@@ -38,7 +38,7 @@ from gpc_bringup.monitor import ProgressMonitor, invalid_reason, invalid_reason_
 from gpc_bringup.supervisor import ManagedProcess, describe_exit
 from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_RUN_INVALID, SimDiag
 
-from gpc_bringup.topology import RESPAWNED_NODES, STACK_NODES  # noqa: E402
+from gpc_bringup.topology import RESPAWNED_NODES, STACK_NODES
 """Nodes the launcher respawns when they die; any other node dying fails the run."""
 OWN_NODES: tuple[str, ...] = STACK_NODES
 GUARD_PERIOD_S = 1.0

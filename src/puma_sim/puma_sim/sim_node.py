@@ -266,7 +266,7 @@ class PumaSimNode(Node):
         for ctrl in self._in_loop:
             try:
                 u = ctrl.answer(stamp_ns, names, q, qd, effort)
-            except Exception as exc:  # noqa: BLE001 - one controller's fault must not stop the loop
+            except Exception as exc:  # one controller's fault must not stop the loop
                 self.rejections.reject("controller_error", f"{ctrl.joint}: {type(exc).__name__}: {exc}")
                 continue
             if u is None:
