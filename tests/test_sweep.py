@@ -27,7 +27,7 @@ from gpc_bringup.sweep import (
     run_sweep,
     worker_label,
 )
-from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN_FAILED
+from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN_FAILED, TRAJECTORY_NODE
 from rostest_utils import wait_until
 
 REPO = Path(__file__).resolve().parents[1]
@@ -102,6 +102,10 @@ def reference_12(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[d
     ("grid: {mode: [nr, pid]}\n", r"grid key 'mode': value 'pid' is not one of \['nr', 'rls'\]"),
     ("grid: {'/gpc/*:lamda': [1.0e-8]}\n", r"'lamda' is not a parameter of /gpc/\*.*did you mean /gpc/\*:lambda\?"),
     ("grid: {'/gpc/joint9:N2': [5]}\n", r"grid key '/gpc/joint9:N2': node '/gpc/joint9' is not one of"),
+    (f"grid: {{'{TRAJECTORY_NODE}:move_tim': [1.0]}}\n",
+     rf"'move_tim' is not a parameter of {TRAJECTORY_NODE}.*did you mean {TRAJECTORY_NODE}:move_time\?"),
+    (f"grid: {{'{TRAJECTORY_NODE}:move_time': [fast]}}\n",
+     r"value 'fast' is a string, the parameter is a number \(e.g. [0-9.]+\)"),
     ("grid: {'/gpc/*:mode': [rls]}\n", r"sweep the controller mode with the 'mode' axis"),
     ("grid: {payload_mass: [1.0]}\n", r"grid key 'payload_mass' must be 'mode' or '<node>:<parameter>'"),
     ("grid: {'puma_sim:payload_mass': []}\n", r"'puma_sim:payload_mass' must be a non-empty list of values, got \[\]"),
@@ -149,6 +153,18 @@ def test_resume_refuses_another_sweeps_results(sweep_file: Callable[[str], Path]
     with pytest.raises(SweepError, match=r"--resume: .*sweep.csv holds another sweep"):
         run_sweep([PAPER], other, tmp_path / "out", workers=1, resume=True, figures=False, progress=False)
     assert [r["mode"] for r in read_rows(tmp_path / "out" / "sweep.csv")] == ["nr"]
+
+
+def test_a_trajectory_publisher_parameter_is_an_axis(sweep_file: Callable[[str], Path], tmp_path: Path) -> None:
+    """A grid key of the trajectory publisher loads (it raised ImportError) and reaches the planner."""
+    key = f"{TRAJECTORY_NODE}:move_time"
+    path = sweep_file(f"grid:\n  {key}: [0.5, 1]\n  puma_sim:duration: [0.2]\n")
+    spec = load_sweep(path, [PAPER])
+    assert [t.overrides[TRAJECTORY_NODE] for t in spec.tasks] == [{"move_time": 0.5}, {"move_time": 1.0}]
+    result = run_sweep([PAPER], path, tmp_path / "out", workers=1, figures=False, progress=False)
+    fast, slow = read_rows(result.csv_path)
+    assert result.failed == 0 and (fast[key], slow[key]) == ("0.5", "1")
+    assert float(fast["track_max_rad"]) != float(slow["track_max_rad"])
 
 
 # --------------------------------------------------------------------------------------------
