@@ -4,12 +4,8 @@ from __future__ import annotations
 import json
 import time
 
-
 from gpc_msgs_py.trajectory import ReferenceTrajectory
 from trajectory_publisher.profiles import PlanRequest, TrajectoryPlanner, load_joint_limits
-
-Q0 = [0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0]
-QD = [0.1745, 0.0, 0.5235, -0.1745, 0.3490, 0.6981]
 
 
 def _per_call_us(tr: ReferenceTrajectory, t0_ns: int, count: int, calls: int = 20000) -> float:
@@ -23,11 +19,11 @@ def main() -> None:
     limits = load_joint_limits()
     planner = TrajectoryPlanner(limits.joint_names, limits)
     cases = {
-        "quintic_moving": (planner.plan(PlanRequest("quintic", Q0, QD, 2.0)), 0),
-        "quintic_hold": (planner.plan(PlanRequest("quintic", Q0, QD, 2.0)), 5_000_000_000),
-        "trapezoid_across_knots": (planner.plan(PlanRequest("trapezoid", Q0, QD, 2.0, max_velocity=1.0,
+        "quintic_moving": (planner.plan(PlanRequest("quintic", move_time_s=2.0)), 0),
+        "quintic_hold": (planner.plan(PlanRequest("quintic", move_time_s=2.0)), 5_000_000_000),
+        "trapezoid_across_knots": (planner.plan(PlanRequest("trapezoid", move_time_s=2.0, max_velocity=1.0,
                                                             max_acceleration=2.0)), 1_500_000_000),
-        "sinusoid_dense_knots": (planner.plan(PlanRequest("sinusoid", Q0, QD, 10.0, sinusoid_frequency_hz=2.0)), 3_000_000_000),
+        "sinusoid_dense_knots": (planner.plan(PlanRequest("sinusoid", move_time_s=10.0, sinusoid_frequency_hz=2.0)), 3_000_000_000),
     }
     out = {f"{name}_count{count}_us": round(_per_call_us(tr, t0, count), 2)
            for name, (tr, t0) in cases.items() for count in (10, 100)}

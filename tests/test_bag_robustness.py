@@ -10,6 +10,7 @@ import yaml
 from gpc_msgs_py.bag import BagError, BagFormatError, BagReader, BagWriter, reindex
 from gpc_msgs_py.bag.reindex import main as reindex_main
 from gpc_msgs_py.bag.writer import RECOVERED_KEY
+from gpc_msgs_py.contract import CLOCK_TOPIC
 from test_bag_roundtrip import TOPICS, exact_cdr, sample_messages, write_bag
 
 
@@ -135,7 +136,7 @@ def test_reindex_recovers_an_unfinished_bag_that_rosbags_then_reads(tmp_path: Pa
     with Reader(bag) as reader:
         msgs = [(c.topic, store.deserialize_cdr(raw, c.msgtype)) for c, _t, raw in reader.messages()]
     assert len(msgs) == flushed
-    assert sum(1 for t, _m in msgs if t == "/clock") == 20
+    assert sum(1 for t, _m in msgs if t == CLOCK_TOPIC) == 20
     with BagReader(bag) as reader:
         assert {t.name: t.count for t in reader.topics.values()} == {t: 20 for t in TOPICS}
 

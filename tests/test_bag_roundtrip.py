@@ -23,14 +23,14 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from gpc_msgs_py.bag import BagError, BagExistsError, BagReader, BagTopicError, BagWriter, make_qos_dict
 from gpc_msgs_py.bag.schema import SEPARATOR, message_definition, type_hash
+from gpc_msgs_py.contract import (
+    CLOCK_TOPIC, DIAGNOSTICS_TOPIC, FLANGE_POSE_TOPIC, JOINT_STATE_TYPE, JOINT_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC,
+    TOPIC_TYPES,
+)
 
-TOPICS = {
-    "/joint_states": "sensor_msgs/msg/JointState",
-    "/reference_trajectory": "trajectory_msgs/msg/JointTrajectory",
-    "/clock": "rosgraph_msgs/msg/Clock",
-    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
-    "/flange_pose": "geometry_msgs/msg/PoseStamped",
-}
+TOPICS = {t: TOPIC_TYPES[t] for t in (JOINT_STATES_TOPIC, REFERENCE_TRAJECTORY_TOPIC, CLOCK_TOPIC, DIAGNOSTICS_TOPIC,
+                                      FLANGE_POSE_TOPIC)}
+CLOCK_TYPE = TOPIC_TYPES[CLOCK_TOPIC]
 
 
 def exact_cdr(msg: Any) -> bytes:
@@ -69,13 +69,14 @@ def sample_messages(k: int) -> dict[str, Any]:
     pose.header.frame_id = "base_link"
     pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = 0.1 * k, -0.2, 0.3
     pose.pose.orientation.w = 1.0
-    return {"/joint_states": js, "/reference_trajectory": tr, "/clock": clock, "/diagnostics": diag, "/flange_pose": pose}
+    return {JOINT_STATES_TOPIC: js, REFERENCE_TRAJECTORY_TOPIC: tr, CLOCK_TOPIC: clock, DIAGNOSTICS_TOPIC: diag,
+            FLANGE_POSE_TOPIC: pose}
 
 
 def write_bag(path: Path, n: int, **kwargs: Any) -> list[tuple[str, Any, int, int]]:
     """Write ``n`` rounds of :func:`sample_messages`; return what was written, in log-time order."""
     written = []
-    qos = {"/reference_trajectory": [make_qos_dict(depth=1, durability="transient_local")]}
+    qos = {REFERENCE_TRAJECTORY_TOPIC: [make_qos_dict(depth=1, durability="transient_local")]}
     with BagWriter(path, **kwargs) as bag:
         for name, msgtype in TOPICS.items():
             bag.add_topic(name, msgtype, qos.get(name))
@@ -179,10 +180,10 @@ def test_own_reader_round_trip_and_joint_state_arrays(bag: tuple[Path, list]) ->
         got = list(reader.messages())
         assert [(t, lg, pb) for t, _m, lg, pb in got] == [(t, lg, pb) for t, _m, lg, pb in written]
         assert all(m == w[1] for (_t, m, _l, _p), w in zip(got, written))
-        raw = list(reader.messages(["/clock"], raw=True))
+        raw = list(reader.messages([CLOCK_TOPIC], raw=True))
         assert len(raw) == N_ROUNDS and all(isinstance(r[1], bytes) for r in raw)
-        js = reader.joint_states("/joint_states")
-    expected = [w[1] for w in written if w[0] == "/joint_states"]
+        js = reader.joint_states(JOINT_STATES_TOPIC)
+    expected = [w[1] for w in written if w[0] == JOINT_STATES_TOPIC]
     assert js.names == tuple(f"joint{i}" for i in range(1, 7))
     assert js.position.shape == (N_ROUNDS, 6)
     np.testing.assert_allclose(js.position, [m.position for m in expected])
@@ -226,7 +227,7 @@ def test_metadata_yaml_is_rosbag2_v9(tmp_path: Path) -> None:
         assert yaml.safe_load(ch.metadata["offered_qos_profiles"]) == qos
         assert ch.metadata["topic_type_hash"] == tm["type_description_hash"]
         assert ch.message_encoding == "cdr"
-    latched = next(e for e in info["topics_with_message_count"] if e["topic_metadata"]["name"] == "/reference_trajectory")
+    latched = next(e for e in info["topics_with_message_count"] if e["topic_metadata"]["name"] == REFERENCE_TRAJECTORY_TOPIC)
     assert latched["topic_metadata"]["offered_qos_profiles"][0]["durability"] == "transient_local"
 
 
@@ -274,26 +275,26 @@ def test_add_topic_rejects_bad_topics(tmp_path: Path, name: str, msgtype: str, m
 
 def test_write_rejects_unknown_topic_and_type_change(tmp_path: Path) -> None:
     with BagWriter(tmp_path / "x") as bag:
-        bag.add_topic("/clock", "rosgraph_msgs/msg/Clock")
-        bag.add_topic("/clock", "rosgraph_msgs/msg/Clock")
-        with pytest.raises(BagTopicError, match="already registered as 'rosgraph_msgs/msg/Clock'"):
-            bag.add_topic("/clock", "std_msgs/msg/String")
+        bag.add_topic(CLOCK_TOPIC, CLOCK_TYPE)
+        bag.add_topic(CLOCK_TOPIC, CLOCK_TYPE)
+        with pytest.raises(BagTopicError, match=f"already registered as '{CLOCK_TYPE}'"):
+            bag.add_topic(CLOCK_TOPIC, "std_msgs/msg/String")
         with pytest.raises(BagTopicError, match="'/nope' is not registered"):
             bag.write("/nope", b"\x00\x01\x00\x00", 1)
     with pytest.raises(BagError, match="is closed"):
-        bag.write("/clock", exact_cdr(Clock()), 1)
+        bag.write(CLOCK_TOPIC, exact_cdr(Clock()), 1)
 
 
 def test_joint_states_mismatched_names_raise_or_skip(tmp_path: Path) -> None:
     with BagWriter(tmp_path / "x") as bag:
-        bag.add_topic("/js", "sensor_msgs/msg/JointState")
+        bag.add_topic("/js", JOINT_STATE_TYPE)
         for k, names in enumerate([["a", "b"], ["a", "b"], ["c"], ["a", "b"]]):
             bag.write("/js", exact_cdr(JointState(name=names, position=[1.0 * k] * len(names))), 10 + k)
     with BagReader(tmp_path / "x") as reader:
         with pytest.raises(BagTopicError, match=r"message #2 on '/js' has names \['c'\]"):
             reader.joint_states("/js")
         js = reader.joint_states("/js", skip_mismatched=True)
-        with pytest.raises(BagTopicError, match="not 'sensor_msgs/msg/JointState'"):
+        with pytest.raises(BagTopicError, match=f"not '{JOINT_STATE_TYPE}'"):
             reader.topics["/js"].msgtype = "std_msgs/msg/String"
             reader.joint_states("/js")
     np.testing.assert_allclose(js.position[:, 0], [0.0, 1.0, 3.0])

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
 
+from config_data import load_effort_limits_nm, load_table_ii
 from gpc_bringup.report import main
 from gpc_bringup.rundata import RunDataError, run_data_from_bag
 from gpc_msgs_py.contract import (
@@ -22,6 +23,7 @@ from gpc_msgs_py.contract import (
     JOINT_NAMES,
     JOINT_STATES_TOPIC,
     REFERENCE_TRAJECTORY_TOPIC,
+    TOPIC_TYPES,
     TRUE_JOINT_STATES_TOPIC,
     status_topic,
 )
@@ -33,9 +35,9 @@ from gpc_msgs_py.trajectory import ReferenceTrajectory
 N = 60
 DT_NS = 10_000_000
 T0_NS = 2_000_000_000
-TAU_MAX = np.array([97.6, 186.4, 89.4, 24.2, 20.1, 21.3])
-Q0 = np.array([0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0])
-QF = np.array([0.1745, 0.0, 0.5235, -0.1745, 0.3490, 0.6981])
+TAU_MAX = np.array(load_effort_limits_nm())
+Q0 = np.array(load_table_ii().initial_rad)
+QF = np.array(load_table_ii().desired_rad)
 REPLAN_NS = T0_NS + 25 * DT_NS
 MISSING_CMD = (7, 2)        # (state, joint) whose command is not in the bag: tau from /joint_states k+1
 SATURATED_CMD = (3, 0)      # a command above the limit: clipped as the simulator clips it
@@ -101,10 +103,8 @@ def write_bag(path: Path, mode: str = "nr", status_every: int | None = None) -> 
             if out is not None:
                 # a copy: the aggregator reuses its message
                 msgs.append((status_topic(joint), t + 2000, encode_status(decode_status(out))))
-    types = {JOINT_STATES_TOPIC: "sensor_msgs/msg/JointState", TRUE_JOINT_STATES_TOPIC: "sensor_msgs/msg/JointState",
-             EFFORT_COMMANDS_TOPIC: "sensor_msgs/msg/JointState",
-             REFERENCE_TRAJECTORY_TOPIC: "trajectory_msgs/msg/JointTrajectory"}
-    types.update({status_topic(j): "sensor_msgs/msg/JointState" for j in JOINT_NAMES})
+    types = {t: TOPIC_TYPES[t] for t in (JOINT_STATES_TOPIC, TRUE_JOINT_STATES_TOPIC, EFFORT_COMMANDS_TOPIC,
+                                         REFERENCE_TRAJECTORY_TOPIC, *(status_topic(j) for j in JOINT_NAMES))}
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         conns = {topic: writer.add_connection(topic, msgtype, typestore=store) for topic, msgtype in types.items()}
         for topic, log_ns, msg in sorted(msgs, key=lambda m: m[1]):

@@ -8,15 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from config_data import load_effort_limits_nm, load_table_ii
 from gpc_bringup.metrics import compute_metrics, robot_forward_kinematics
 from gpc_bringup.report import PAPER, build_report, summary_table
 from gpc_bringup.rundata import RunData
 from gpc_msgs_py.contract import JOINT_NAMES
 from gpc_msgs_py.status import STATUS_FIELDS
 
-Q0 = np.array([0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0])
-QF = np.array([0.1745, 0.0, 0.5235, -0.1745, 0.3490, 0.6981])
-TAU_MAX = np.array([97.6, 186.4, 89.4, 24.2, 20.1, 21.3])
+Q0 = np.array(load_table_ii().initial_rad)
+QF = np.array(load_table_ii().desired_rad)
+TAU_MAX = np.array(load_effort_limits_nm())
 
 
 def synthetic_run(label: str, mode: str, lag_s: float, n_steps: int = 400, dt_s: float = 0.005) -> RunData:

@@ -16,13 +16,14 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.serialization import serialize_message
 
+from config_data import load_table_ii
 from gpc_bringup.report import build_report, summary_table
 from gpc_bringup.rundata import RunData, run_data_from_bag
 from gpc_bringup.validity import judge_run, realtime_summary
 from gpc_msgs_py.bag import BagWriter
 from gpc_msgs_py.contract import (
     DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, EXIT_OK, EXIT_RUN_INVALID, JOINT_NAMES, JOINT_STATES_TOPIC,
-    REFERENCE_TRAJECTORY_TOPIC, SIM_STATUS_NAME, SimDiag,
+    REFERENCE_TRAJECTORY_TOPIC, SIM_STATUS_NAME, TOPIC_TYPES, SimDiag,
 )
 from gpc_msgs_py.executables import resolve_executable
 from gpc_msgs_py.messages import make_effort_command, make_joint_state
@@ -31,8 +32,8 @@ from test_report_build import synthetic_run
 
 N = 40
 DT_NS = 10_000_000
-Q0 = np.array([0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0])
-QF = np.array([0.1745, 0.0, 0.5235, -0.1745, 0.3490, 0.6981])
+Q0 = np.array(load_table_ii().initial_rad)
+QF = np.array(load_table_ii().desired_rad)
 FULL_DIAG = {
     SimDiag.STEPPING: "realtime", SimDiag.STEPS: "3000", SimDiag.FINISHED: "1", SimDiag.DEADLINE_MISSES: "412",
     SimDiag.LATE_COMMANDS: "515", SimDiag.LATENCY_P50_US: "850", SimDiag.LATENCY_P99_US: "4200",
@@ -52,11 +53,8 @@ def write_bag(path: Path, diagnostics: list[dict[str, str]], *, move_s: float = 
     zeros = np.zeros((2, 6))
     traj = ReferenceTrajectory.from_knots(JOINT_NAMES, 0, [0.0, move_s], np.vstack([Q0, QF]), zeros, zeros)
     with BagWriter(path) as bag:
-        for topic, msgtype in ((JOINT_STATES_TOPIC, "sensor_msgs/msg/JointState"),
-                               (EFFORT_COMMANDS_TOPIC, "sensor_msgs/msg/JointState"),
-                               (REFERENCE_TRAJECTORY_TOPIC, "trajectory_msgs/msg/JointTrajectory"),
-                               (DIAGNOSTICS_TOPIC, "diagnostic_msgs/msg/DiagnosticArray")):
-            bag.add_topic(topic, msgtype)
+        for topic in (JOINT_STATES_TOPIC, EFFORT_COMMANDS_TOPIC, REFERENCE_TRAJECTORY_TOPIC, DIAGNOSTICS_TOPIC):
+            bag.add_topic(topic, TOPIC_TYPES[topic])
         bag.write(REFERENCE_TRAJECTORY_TOPIC, serialize_message(traj.to_msg()), 1)
         for k in range(N):
             t = k * DT_NS

@@ -10,7 +10,7 @@ import pinocchio as pin
 import pytest
 from numpy.testing import assert_allclose
 
-from gpc_msgs_py.contract import JOINT_NAMES, JOINT_STATES_TOPIC, ROBOT_DESCRIPTION_TOPIC, TF_TOPIC
+from gpc_msgs_py.contract import JOINT_NAMES, JOINT_STATES_TOPIC, ROBOT_DESCRIPTION_TOPIC, TF_TOPIC, TOPIC_TYPES
 from gpc_msgs_py.executables import resolve_executable
 from gpc_msgs_py.messages import make_joint_state
 from gpc_msgs_py.qos import LATCHED_QOS, STATE_QOS
@@ -111,10 +111,11 @@ def test_built_tf2_msgs_is_upstreams() -> None:
 
     from gpc_msgs_py.bag.schema import interface_file, message_definition
 
-    doc = json.loads(interface_file("tf2_msgs/msg/TFMessage", ".json").read_text())
+    tf_type = TOPIC_TYPES[TF_TOPIC]
+    doc = json.loads(interface_file(tf_type, ".json").read_text())
     built = {e["type_name"]: e["hash_string"] for e in doc["type_hashes"]}
-    assert built["tf2_msgs/msg/TFMessage"] == get_typestore(Stores.ROS2_JAZZY).hash_rihs01("tf2_msgs/msg/TFMessage")
-    assert message_definition("tf2_msgs/msg/TFMessage").startswith("geometry_msgs/TransformStamped[] transforms\n")
+    assert built[tf_type] == get_typestore(Stores.ROS2_JAZZY).hash_rihs01(tf_type)
+    assert message_definition(tf_type).startswith("geometry_msgs/TransformStamped[] transforms\n")
 
 
 def _state_q(k: int) -> np.ndarray:
@@ -174,8 +175,7 @@ def test_tf_in_a_bag_equals_forward_kinematics(rclpy_context: Any, start_node: C
     descriptions: list[str] = []
     with AnyReader([out], default_typestore=store) as reader:
         assert {c.topic: c.msgtype for c in reader.connections} == {
-            JOINT_STATES_TOPIC: "sensor_msgs/msg/JointState", TF_TOPIC: "tf2_msgs/msg/TFMessage",
-            ROBOT_DESCRIPTION_TOPIC: "std_msgs/msg/String"}
+            t: TOPIC_TYPES[t] for t in (JOINT_STATES_TOPIC, TF_TOPIC, ROBOT_DESCRIPTION_TOPIC)}
         for conn, _t, raw in reader.messages():
             msg = store.deserialize_cdr(raw, conn.msgtype)
             if conn.topic == JOINT_STATES_TOPIC:

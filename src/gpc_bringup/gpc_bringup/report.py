@@ -32,18 +32,17 @@ import numpy as np
 from gpc_bringup.metrics import DEFINITIONS, ForwardKinematics, compute_metrics
 from gpc_bringup.rundata import RunData, RunDataError, run_data_from_bag
 from gpc_bringup.validity import judge_runs, overall_reasons, realtime_summary
-from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_OK, EXIT_RUN_FAILED, EXIT_RUN_INVALID
+from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_OK, EXIT_RUN_FAILED, EXIT_RUN_INVALID, JOINT_NAMES
+from trajectory_publisher.parameters import PAPER_DESIRED_RAD, PAPER_INITIAL_RAD
 
 RESERVED_KEYS: Final[frozenset[str]] = frozenset({"paper", "meta", "extra", "valid", "invalid_reasons"})
 
-_TABLE_II_INITIAL = [0.0000, -0.0872, 0.3490, -0.3490, -0.0872, 0.0000]
-_TABLE_II_DESIRED = [0.1745, 0.0000, 0.5235, -0.1745, 0.3490, 0.6981]
 PAPER: Final[dict[str, Any]] = {
     "source": "Durmus et al., IMECS 2008, Section V, Tables II-IV",
-    "joints": ["joint1", "joint2", "joint3", "joint4", "joint5", "joint6"],
+    "joints": list(JOINT_NAMES),
     "table_ii": {
-        "initial_rad": _TABLE_II_INITIAL,
-        "desired_rad": _TABLE_II_DESIRED,
+        "initial_rad": list(PAPER_INITIAL_RAD),
+        "desired_rad": list(PAPER_DESIRED_RAD),
         "nr": {"final_rad": [0.1744, 0.0004, 0.5237, -0.1745, 0.3491, 0.6981],
                "final_error_rad": [0.0001, 0.0004, 0.0002, 0.0000, 0.0001, 0.0000]},
         "rls": {"final_rad": [0.1746, 0.0011, 0.5228, -0.1745, 0.3480, 0.6980],

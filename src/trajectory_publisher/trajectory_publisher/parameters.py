@@ -2,8 +2,9 @@
 
 The node declares exactly :data:`PARAMETERS`; ``gpc_experiment`` checks a configuration's
 ``trajectory_publisher`` block against it; the planner takes its defaults from it
-(:func:`trajectory_publisher.profiles.plan_request_from_parameters`); ``docs/parameters.md`` is
-generated from it.
+(:class:`trajectory_publisher.profiles.PlanRequest`,
+:func:`trajectory_publisher.profiles.plan_request_from_parameters`); ``docs/parameters.md`` is
+generated from it. This module imports no other module of the package, so that the planner can.
 """
 from __future__ import annotations
 
@@ -11,10 +12,17 @@ from typing import Final
 
 from gpc_msgs_py.contract import JOINT_NAMES, TRAJECTORY_NODE
 from gpc_msgs_py.params import ParamSpec, ParamTable
-from trajectory_publisher.profiles import (
-    DEFAULT_KNOTS_PER_PERIOD, MAX_MOVE_TIME_S, PAPER_DESIRED_RAD, PAPER_INITIAL_RAD, PROFILES,
-)
 
+PROFILES: Final[tuple[str, ...]] = ("quintic", "cubic", "trapezoid", "spline", "sinusoid", "step")
+"""The reference shapes of :mod:`trajectory_publisher.profiles` (the ``profile`` parameter)."""
+MAX_MOVE_TIME_S: Final = 1.0e6
+"""Bound on every time parameter, s."""
+DEFAULT_KNOTS_PER_PERIOD: Final = 64
+"""Knots per period of the sinusoid by default."""
+PAPER_INITIAL_RAD: Final = (0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0)
+"""Table II of the seed paper (Durmus et al. 2008): initial joint angles, rad."""
+PAPER_DESIRED_RAD: Final = (0.1745, 0.0, 0.5235, -0.1745, 0.3490, 0.6981)
+"""Table II of the seed paper (Durmus et al. 2008): desired joint angles, rad."""
 MAX_STREAM_RATE_HZ: Final = 10_000.0
 
 PARAMETERS: Final = ParamTable(TRAJECTORY_NODE, [

@@ -44,13 +44,13 @@ from numpy.typing import ArrayLike
 
 from gpc_msgs_py.trajectory import NS_PER_S, ReferenceTrajectory
 from trajectory_publisher.errors import InfeasibleProfileError, ProfileError, ProfileFileError
+from trajectory_publisher.parameters import (
+    DEFAULT_KNOTS_PER_PERIOD, MAX_MOVE_TIME_S, PAPER_DESIRED_RAD, PAPER_INITIAL_RAD, PARAMETERS, PROFILES,
+)
 
 if TYPE_CHECKING:
     from trajectory_msgs.msg import JointTrajectory
 
-PROFILES: tuple[str, ...] = ("quintic", "cubic", "trapezoid", "spline", "sinusoid", "step")
-MAX_MOVE_TIME_S = 1.0e6
-DEFAULT_KNOTS_PER_PERIOD = 64
 MAX_PROFILE_KNOTS = 200_000
 _LIMIT_SAMPLES = 2001
 _TOL = 1e-9
@@ -524,31 +524,26 @@ def load_waypoints(path: str | Path, joint_names: Sequence[str]) -> tuple[np.nda
 # ---------------------------------------------------------------------------- planner
 @dataclass(frozen=True)
 class PlanRequest:
-    """Everything the planner needs; mirrors the node's parameters (see ``config/trajectory_publisher.yaml``).
+    """Everything the planner needs: one field per parameter of :data:`~trajectory_publisher.parameters.PLAN_PARAMETERS`.
 
-    Per-joint sequences may also be given as one value for every joint (``max_velocity`` etc.).
+    A field left out takes its parameter's default; per-joint sequences may also be given as one
+    value for every joint (``max_velocity`` etc.).
     """
 
-    profile: str = "quintic"
-    start_positions: Sequence[float] = ()
-    goal_positions: Sequence[float] = ()
-    move_time_s: float = 2.0
-    start_time_s: float = 0.0
-    waypoints_file: str = ""
-    max_velocity: Sequence[float] | float = 1.0
-    max_acceleration: Sequence[float] | float = 2.0
-    sinusoid_amplitude: Sequence[float] | float = 0.1
-    sinusoid_frequency_hz: float = 0.5
-    sinusoid_phase_rad: float = 0.0
-    sinusoid_offset: Sequence[float] = ()
-    sinusoid_knots_per_period: int = DEFAULT_KNOTS_PER_PERIOD
-    step_delay_s: float = 0.0
-
-
-PAPER_INITIAL_RAD = (0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0)
-"""Table II of the seed paper: initial joint angles, rad."""
-PAPER_DESIRED_RAD = (0.1745, 0.0, 0.5235, -0.1745, 0.3490, 0.6981)
-"""Table II of the seed paper: desired joint angles, rad."""
+    profile: str = PARAMETERS["profile"].default
+    start_positions: Sequence[float] = tuple(PARAMETERS["start_positions"].default)
+    goal_positions: Sequence[float] = tuple(PARAMETERS["goal_positions"].default)
+    move_time_s: float = PARAMETERS["move_time"].default
+    start_time_s: float = PARAMETERS["start_time"].default
+    waypoints_file: str = PARAMETERS["waypoints_file"].default
+    max_velocity: Sequence[float] | float = tuple(PARAMETERS["trapezoid.max_velocity"].default)
+    max_acceleration: Sequence[float] | float = tuple(PARAMETERS["trapezoid.max_acceleration"].default)
+    sinusoid_amplitude: Sequence[float] | float = tuple(PARAMETERS["sinusoid.amplitude"].default)
+    sinusoid_frequency_hz: float = PARAMETERS["sinusoid.frequency"].default
+    sinusoid_phase_rad: float = PARAMETERS["sinusoid.phase"].default
+    sinusoid_offset: Sequence[float] = tuple(PARAMETERS["sinusoid.offset"].default)
+    sinusoid_knots_per_period: int = PARAMETERS["sinusoid.knots_per_period"].default
+    step_delay_s: float = PARAMETERS["step.delay"].default
 
 
 def plan_request_from_parameters(values: Mapping[str, Any]) -> PlanRequest:
@@ -557,8 +552,6 @@ def plan_request_from_parameters(values: Mapping[str, Any]) -> PlanRequest:
     The defaults are those of :data:`trajectory_publisher.parameters.PARAMETERS`. The node and the
     offline engine both call this, so they plan the same trajectory from one file.
     """
-    from trajectory_publisher.parameters import PARAMETERS  # it imports this module's constants
-
     def v(name: str) -> Any:
         value = values.get(name)
         return PARAMETERS[name].default if value is None else value
