@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from gpc_bringup.experiment import main as experiment_main
+from gpc_bringup.outdir import OutputLock
 from gpc_bringup.sweep import (
     METRIC_COLUMNS,
     NON_DETERMINISTIC_COLUMNS,
@@ -165,6 +166,32 @@ def test_a_trajectory_publisher_parameter_is_an_axis(sweep_file: Callable[[str],
     fast, slow = read_rows(result.csv_path)
     assert result.failed == 0 and (fast[key], slow[key]) == ("0.5", "1")
     assert float(fast["track_max_rad"]) != float(slow["track_max_rad"])
+
+
+def test_a_sweep_holds_the_output_lock(sweep_file: Callable[[str], Path], tmp_path: Path) -> None:
+    """One lock for ``--out``: a sweep refuses an ``out`` another process holds, and runs inside its own."""
+    path = sweep_file("grid:\n  mode: [nr]\n  puma_sim:duration: [0.05]\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from pathlib import Path; from gpc_bringup.outdir import OutputLock\n"
+         "with OutputLock(Path(sys.argv[1])):\n    print('locked', flush=True); time.sleep(60)", str(out)],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
+        with pytest.raises(SweepError, match=rf"--out {re.escape(str(out))} is in use by another .*\(pid {holder.pid}, "):
+            run_sweep([PAPER], path, out, workers=1, figures=False, progress=False)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert not (out / "sweep.csv").exists()
+    with OutputLock(out):  # the launcher's lock, held by this process
+        result = run_sweep([PAPER], path, out, workers=1, figures=False, progress=False)
+    assert result.failed == 0 and len(read_rows(result.csv_path)) == 1
+    free = subprocess.run([sys.executable, "-c", "import sys; from pathlib import Path; "
+                           "from gpc_bringup.outdir import OutputLock; OutputLock(Path(sys.argv[1])).acquire()",
+                           str(out)], capture_output=True, text=True, timeout=60)
+    assert free.returncode == 0, free.stderr  # released by the sweep and then by the launcher
 
 
 # --------------------------------------------------------------------------------------------

@@ -6,9 +6,15 @@ is refused at once, with the first one's pid, so it can neither move the first r
 aside nor let the first run's recorder write into the second run's bag. The lock file stays in
 ``OUT`` (deleting it would let a third run lock a different inode); its content names the holder.
 
+A lock made with ``reentrant=True`` joins the lock when this process already holds it (a sweep run
+by the launcher locks the ``OUT`` the launcher holds); the lock goes with the process's last release.
+
 Before a run writes anything, :func:`prepare_out` moves what an earlier run left (its per-mode
 directories, report, figures, sweep table, timing) to ``OUT/previous-<YYYYmmdd-HHMMSS>/``: nothing
 is overwritten or deleted.
+
+:func:`write_or_check` is the command line shape of a generated document (``gpc_param_docs``,
+``gpc_results``): write it, or with ``--check`` say whether the file on disk is current.
 """
 from __future__ import annotations
 
@@ -23,8 +29,11 @@ from types import TracebackType
 from typing import Final, Sequence
 
 from gpc_bringup.errors import OutputLockedError
+from gpc_msgs_py.contract import EXIT_OK, EXIT_RUN_FAILED
 
 LOCK_FILE: Final = ".gpc_experiment.lock"
+_HELD: dict[str, tuple[int, int, int]] = {}
+"""Lock file path -> (holder pid, its descriptor, how many acquires of that process are open)."""
 OUTPUT_FILES: Final[tuple[str, ...]] = ("report.md", "report.json", "figures", "sweep.csv", "timing.json")
 """What a run writes in ``OUT`` besides its per-mode directories."""
 
@@ -36,6 +45,8 @@ class OutputLock:
     ----------
     out : pathlib.Path
         The output directory; it must exist.
+    reentrant : bool
+        Join the lock if this process holds it already.
 
     Raises
     ------
@@ -44,13 +55,25 @@ class OutputLock:
         message names that process's pid and start time.
     """
 
-    def __init__(self, out: Path) -> None:
+    def __init__(self, out: Path, *, reentrant: bool = False) -> None:
         self.out = Path(out)
         self.path = self.out / LOCK_FILE
+        self.reentrant = reentrant
+        self._key = str(self.path.resolve())
         self._fd: int | None = None
 
     def acquire(self) -> None:
-        """Take the lock without waiting and record this process as its holder."""
+        """Take the lock without waiting and record this process as its holder.
+
+        Without ``reentrant`` a lock this process already holds is refused like any other.
+        """
+        if self._fd is not None:
+            return
+        held = _HELD.get(self._key)
+        if self.reentrant and held is not None and held[0] == os.getpid():
+            _HELD[self._key] = (held[0], held[1], held[2] + 1)
+            self._fd = held[1]
+            return
         try:
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         except OSError as exc:
@@ -75,13 +98,19 @@ class OutputLock:
         except OSError:
             pass  # the lock holds without the note (a full disk); a second run then names "pid unknown"
         self._fd = fd
+        _HELD[self._key] = (os.getpid(), fd, 1)
 
     def release(self) -> None:
-        """Give the lock up (idempotent)."""
-        if self._fd is not None:
-            fcntl.flock(self._fd, fcntl.LOCK_UN)
-            os.close(self._fd)
-            self._fd = None
+        """Give this acquire up (idempotent); the lock itself goes with the process's last one."""
+        if self._fd is None:
+            return
+        pid, fd, count = _HELD.pop(self._key, (os.getpid(), self._fd, 1))
+        self._fd = None
+        if count > 1:
+            _HELD[self._key] = (pid, fd, count - 1)
+            return
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
 
     def __enter__(self) -> "OutputLock":
         self.acquire()
@@ -120,3 +149,44 @@ def prepare_out(out: Path, modes: Sequence[str], names: Sequence[str] = OUTPUT_F
     for p in stale:
         shutil.move(str(p), str(dest / p.name))
     return dest
+
+
+def write_or_check(prog: str, output: Path, text: str, *, check: bool, regenerate: str) -> int:
+    """Write the generated document ``text`` to ``output``, or with ``check`` compare it with the file.
+
+    Parameters
+    ----------
+    prog : str
+        The command, first word of every message.
+    output : pathlib.Path
+        The document's file (its directory is created when writing).
+    text : str
+        What the file must hold.
+    check : bool
+        Compare instead of writing.
+    regenerate : str
+        The command line that rewrites the file, named when it is stale.
+
+    Returns
+    -------
+    int
+        ``EXIT_OK`` when written or current; ``EXIT_RUN_FAILED`` when stale, unreadable or not
+        writable (the reason on stderr, one line).
+    """
+    if check:
+        try:
+            current = output.read_text()
+        except OSError as exc:
+            print(f"{prog}: cannot read {output}: {exc.strerror}", file=sys.stderr)
+            return EXIT_RUN_FAILED
+        if current != text:
+            print(f"{prog}: {output} is stale; regenerate it with: {regenerate}", file=sys.stderr)
+            return EXIT_RUN_FAILED
+        return EXIT_OK
+    try:
+        output.parent.mkdir(parents=True, exist_ok=True)
+        output.write_text(text)
+    except OSError as exc:
+        print(f"{prog}: cannot write {output}: {exc.strerror}", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    return EXIT_OK

@@ -2,7 +2,8 @@
 
 Each node of the stack defines its parameters once, in its package's ``parameters`` module
 (:class:`gpc_msgs_py.params.ParamTable`); this tool renders those tables, so the document cannot
-drift from the code. ``--check`` exits 1 when the file on disk differs from what would be written.
+drift from the code. ``--check`` exits 1 when the file on disk differs from what would be written;
+exit 1 also when the file cannot be read or written.
 """
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_OK, EXIT_RUN_FAILED, STACK
+from gpc_bringup.outdir import write_or_check
+from gpc_msgs_py.contract import STACK
 from gpc_msgs_py.params import ParamTable
 
 HEADER = """# Parameters of the stack's nodes
@@ -48,25 +50,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("-o", "--output", type=Path, default=Path("docs/parameters.md"), help="file to write")
     p.add_argument("--check", action="store_true", help="exit 1 if the file is not what would be written")
     args = p.parse_args(argv)
-    text = render()
-    if args.check:
-        try:
-            current = args.output.read_text()
-        except OSError as exc:
-            print(f"gpc_param_docs: cannot read {args.output}: {exc.strerror}", file=sys.stderr)
-            return EXIT_RUN_FAILED
-        if current != text:
-            print(f"gpc_param_docs: {args.output} is stale; regenerate it with: gpc_param_docs -o {args.output}",
-                  file=sys.stderr)
-            return EXIT_RUN_FAILED
-        return EXIT_OK
-    try:
-        args.output.parent.mkdir(parents=True, exist_ok=True)
-        args.output.write_text(text)
-    except OSError as exc:
-        print(f"gpc_param_docs: cannot write {args.output}: {exc.strerror}", file=sys.stderr)
-        return EXIT_CONFIG_ERROR
-    return EXIT_OK
+    return write_or_check("gpc_param_docs", args.output, render(), check=args.check,
+                          regenerate=f"gpc_param_docs -o {args.output}")
 
 
 if __name__ == "__main__":

@@ -11,7 +11,8 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_OK, EXIT_RUN_FAILED
+from gpc_bringup.outdir import write_or_check
+from gpc_msgs_py.contract import EXIT_CONFIG_ERROR
 
 ROWS: tuple[tuple[str, str, str], ...] = (
     ("final angle error, worst joint (rad)", "final_error_max_abs_rad", ".2g"),
@@ -93,10 +94,15 @@ def render(report: dict[str, Any], source: str) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Console entry point: ``gpc_results REPORT_JSON [-o docs/results.md]``."""
+    """Console entry point: ``gpc_results REPORT_JSON [-o docs/results.md] [--check]``.
+
+    Exit 0 written (or current); 1 stale with ``--check``, or the file cannot be read or written;
+    2 the report cannot be read or is not a gpc report.
+    """
     p = argparse.ArgumentParser(prog="gpc_results", description=__doc__.split("\n\n")[0])
     p.add_argument("report", type=Path, help="a report.json written by gpc_experiment or gpc_report")
     p.add_argument("-o", "--output", type=Path, default=Path("docs/results.md"), help="file to write")
+    p.add_argument("--check", action="store_true", help="exit 1 if the file is not what would be written")
     args = p.parse_args(argv)
     try:
         report = json.loads(args.report.read_text())
@@ -108,12 +114,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (KeyError, TypeError, ValueError) as exc:
         print(f"gpc_results: {args.report} is not a gpc report ({exc!r})", file=sys.stderr)
         return EXIT_CONFIG_ERROR
-    try:
-        args.output.write_text(text)
-    except OSError as exc:
-        print(f"gpc_results: cannot write {args.output}: {exc.strerror}", file=sys.stderr)
-        return EXIT_RUN_FAILED
-    return EXIT_OK
+    return write_or_check("gpc_results", args.output, text, check=args.check,
+                          regenerate=f"gpc_results {args.report} -o {args.output}")
 
 
 if __name__ == "__main__":

@@ -40,7 +40,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
-import fcntl
 import hashlib
 import io
 import itertools
@@ -62,7 +61,9 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 import numpy as np
 import yaml
 
+from gpc_bringup.errors import OutputLockedError
 from gpc_bringup.offline import OfflineError, load_experiment, run_offline
+from gpc_bringup.outdir import OutputLock, prepare_out
 from gpc_msgs_py.contract import (
     CONTROLLER_NAMESPACE,
     EXIT_CONFIG_ERROR,
@@ -708,20 +709,22 @@ OUTPUT_NAMES: tuple[str, ...] = ("sweep.csv", "sweep.json", "sweep.md", "figures
 
 def move_aside(out: Path) -> Path | None:
     """Move an earlier sweep's outputs in ``out`` to ``out/previous-<time>/``; return where (``None``: none)."""
-    from gpc_bringup.outdir import prepare_out
-
     return prepare_out(out, [], names=OUTPUT_NAMES)
 
 
 @contextlib.contextmanager
 def _out_lock(out: Path) -> Iterator[None]:
+    """``out``'s :class:`~gpc_bringup.outdir.OutputLock` (the launcher's, when it runs the sweep)."""
     out.mkdir(parents=True, exist_ok=True)
-    with (out / ".sweep.lock").open("w") as fh:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            raise SweepError(f"--out {out}: another sweep is writing there") from None
+    lock = OutputLock(out, reentrant=True)
+    try:
+        lock.acquire()
+    except OutputLockedError as exc:
+        raise SweepError(str(exc)) from None
+    try:
         yield
+    finally:
+        lock.release()
 
 
 def _manifest(spec: SweepSpec, config: Sequence[Path], engine: str) -> dict[str, Any]:
