@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from gpc_bringup.experiment import main as experiment_main
+from gpc_bringup.outdir import OutputLock
 from gpc_bringup.sweep import (
     METRIC_COLUMNS,
     NON_DETERMINISTIC_COLUMNS,
@@ -27,7 +28,7 @@ from gpc_bringup.sweep import (
     run_sweep,
     worker_label,
 )
-from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN_FAILED
+from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN_FAILED, TRAJECTORY_NODE
 from rostest_utils import wait_until
 
 REPO = Path(__file__).resolve().parents[1]
@@ -102,6 +103,10 @@ def reference_12(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[d
     ("grid: {mode: [nr, pid]}\n", r"grid key 'mode': value 'pid' is not one of \['nr', 'rls'\]"),
     ("grid: {'/gpc/*:lamda': [1.0e-8]}\n", r"'lamda' is not a parameter of /gpc/\*.*did you mean /gpc/\*:lambda\?"),
     ("grid: {'/gpc/joint9:N2': [5]}\n", r"grid key '/gpc/joint9:N2': node '/gpc/joint9' is not one of"),
+    (f"grid: {{'{TRAJECTORY_NODE}:move_tim': [1.0]}}\n",
+     rf"'move_tim' is not a parameter of {TRAJECTORY_NODE}.*did you mean {TRAJECTORY_NODE}:move_time\?"),
+    (f"grid: {{'{TRAJECTORY_NODE}:move_time': [fast]}}\n",
+     r"value 'fast' is a string, the parameter is a number \(e.g. [0-9.]+\)"),
     ("grid: {'/gpc/*:mode': [rls]}\n", r"sweep the controller mode with the 'mode' axis"),
     ("grid: {payload_mass: [1.0]}\n", r"grid key 'payload_mass' must be 'mode' or '<node>:<parameter>'"),
     ("grid: {'puma_sim:payload_mass': []}\n", r"'puma_sim:payload_mass' must be a non-empty list of values, got \[\]"),
@@ -149,6 +154,44 @@ def test_resume_refuses_another_sweeps_results(sweep_file: Callable[[str], Path]
     with pytest.raises(SweepError, match=r"--resume: .*sweep.csv holds another sweep"):
         run_sweep([PAPER], other, tmp_path / "out", workers=1, resume=True, figures=False, progress=False)
     assert [r["mode"] for r in read_rows(tmp_path / "out" / "sweep.csv")] == ["nr"]
+
+
+def test_a_trajectory_publisher_parameter_is_an_axis(sweep_file: Callable[[str], Path], tmp_path: Path) -> None:
+    """A grid key of the trajectory publisher loads (it raised ImportError) and reaches the planner."""
+    key = f"{TRAJECTORY_NODE}:move_time"
+    path = sweep_file(f"grid:\n  {key}: [0.5, 1]\n  puma_sim:duration: [0.2]\n")
+    spec = load_sweep(path, [PAPER])
+    assert [t.overrides[TRAJECTORY_NODE] for t in spec.tasks] == [{"move_time": 0.5}, {"move_time": 1.0}]
+    result = run_sweep([PAPER], path, tmp_path / "out", workers=1, figures=False, progress=False)
+    fast, slow = read_rows(result.csv_path)
+    assert result.failed == 0 and (fast[key], slow[key]) == ("0.5", "1")
+    assert float(fast["track_max_rad"]) != float(slow["track_max_rad"])
+
+
+def test_a_sweep_holds_the_output_lock(sweep_file: Callable[[str], Path], tmp_path: Path) -> None:
+    """One lock for ``--out``: a sweep refuses an ``out`` another process holds, and runs inside its own."""
+    path = sweep_file("grid:\n  mode: [nr]\n  puma_sim:duration: [0.05]\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from pathlib import Path; from gpc_bringup.outdir import OutputLock\n"
+         "with OutputLock(Path(sys.argv[1])):\n    print('locked', flush=True); time.sleep(60)", str(out)],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
+        with pytest.raises(SweepError, match=rf"--out {re.escape(str(out))} is in use by another .*\(pid {holder.pid}, "):
+            run_sweep([PAPER], path, out, workers=1, figures=False, progress=False)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert not (out / "sweep.csv").exists()
+    with OutputLock(out):  # the launcher's lock, held by this process
+        result = run_sweep([PAPER], path, out, workers=1, figures=False, progress=False)
+    assert result.failed == 0 and len(read_rows(result.csv_path)) == 1
+    free = subprocess.run([sys.executable, "-c", "import sys; from pathlib import Path; "
+                           "from gpc_bringup.outdir import OutputLock; OutputLock(Path(sys.argv[1])).acquire()",
+                           str(out)], capture_output=True, text=True, timeout=60)
+    assert free.returncode == 0, free.stderr  # released by the sweep and then by the launcher
 
 
 # --------------------------------------------------------------------------------------------
