@@ -20,11 +20,13 @@ import time
 
 import numpy as np
 
+from gpc_msgs_py.contract import TABLE_II_INITIAL_RAD
+
 from puma_sim.dynamics import INTEGRATORS, ArmDynamics, ArmSimulator
 from puma_sim.robot import load_robot
 from puma_sim.safety import SafetyLayer
 
-Q_INITIAL = np.array([0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0])
+Q_INITIAL = np.array(TABLE_II_INITIAL_RAD)
 
 
 def step_cost_us(dyn: ArmDynamics, integrator: str, steps: int, compiled: bool) -> dict[str, float]:

@@ -4,6 +4,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from gpc_msgs_py.contract import TABLE_II_DESIRED_RAD, TABLE_II_INITIAL_RAD
 import pytest
 
 from gpc_bringup.metrics import (
@@ -211,7 +213,7 @@ def test_puma_forward_kinematics_matches_table_i() -> None:
         return T[:3, 3]
 
     fk = robot_forward_kinematics()
-    for q in ([0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0], [0.1745, 0.0, 0.5235, -0.1745, 0.3490, 0.6981]):
+    for q in (TABLE_II_INITIAL_RAD, TABLE_II_DESIRED_RAD):
         np.testing.assert_allclose(fk(np.array(q)), dh_fk(np.array(q)), atol=1e-12)
 
 

@@ -10,6 +10,8 @@ import math
 from pathlib import Path
 
 import numpy as np
+
+from gpc_msgs_py.contract import TABLE_II_DESIRED_RAD, TABLE_II_INITIAL_RAD
 import pytest
 import yaml
 
@@ -20,8 +22,8 @@ from puma_sim.robot import (
     parse_robot,
 )
 
-Q_INITIAL = np.array([0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0])   # seed Table II
-Q_DESIRED = np.array([0.1745, 0.0, 0.5235, -0.1745, 0.3490, 0.6981])
+Q_INITIAL = np.array(TABLE_II_INITIAL_RAD)
+Q_DESIRED = np.array(TABLE_II_DESIRED_RAD)
 
 
 @pytest.fixture(scope="module")

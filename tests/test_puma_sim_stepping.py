@@ -5,6 +5,8 @@ Plus the node's parameter validation, with the node composed in this process.
 from __future__ import annotations
 
 import numpy as np
+
+from gpc_msgs_py.contract import TABLE_II_INITIAL_RAD
 import pytest
 
 from gpc_msgs_py.contract import JOINT_NAMES
@@ -12,7 +14,7 @@ from puma_sim.dynamics import ArmDynamics, ArmSimulator
 from puma_sim.robot import load_robot
 from puma_sim.stepping import SimStepper
 
-Q0 = np.array([0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0])
+Q0 = np.array(TABLE_II_INITIAL_RAD)
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
+from gpc_msgs_py.contract import TABLE_II_INITIAL_RAD
 import pinocchio as pin
 import pytest
 from numba import config as numba_config
@@ -26,7 +28,7 @@ from puma_sim.safety import SafetyLayer
 from puma_sim.setup_from_parameters import simulator_from_parameters
 from puma_sim.urdf import read_urdf, robot_from_urdf
 
-Q_INITIAL = np.array([0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0])   # seed Table II
+Q_INITIAL = np.array(TABLE_II_INITIAL_RAD)
 JIT = not numba_config.DISABLE_JIT
 RTOL = 1e-12
 

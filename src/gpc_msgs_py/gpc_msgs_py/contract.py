@@ -28,6 +28,11 @@ from types import MappingProxyType
 from typing import Final, Mapping
 
 JOINT_NAMES: Final[tuple[str, ...]] = ("joint1", "joint2", "joint3", "joint4", "joint5", "joint6")
+TABLE_II_INITIAL_RAD: Final[tuple[float, ...]] = (0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0)
+"""Table II of Durmus et al. (IMECS 2008): the initial joint angles of the experiment, rad (the simulator's
+and the trajectory publisher's default start)."""
+TABLE_II_DESIRED_RAD: Final[tuple[float, ...]] = (0.1745, 0.0, 0.5235, -0.1745, 0.3490, 0.6981)
+"""Table II of Durmus et al. (IMECS 2008): the desired joint angles, rad (the trajectory publisher's default goal)."""
 
 JOINT_STATES_TOPIC: Final = "/joint_states"
 EFFORT_COMMANDS_TOPIC: Final = "/effort_commands"

@@ -6,11 +6,8 @@ arm's defaults from it (:data:`MODEL_PARAMETERS`).
 """
 from __future__ import annotations
 
-from gpc_msgs_py.contract import JOINT_NAMES
+from gpc_msgs_py.contract import JOINT_NAMES, TABLE_II_INITIAL_RAD
 from gpc_msgs_py.params import ParamSpec, ParamTable
-
-Q_INITIAL_TABLE_II = [0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0]
-"""Seed paper Table II, initial joint angles, rad."""
 
 INTEGRATORS = ("semi_implicit_euler", "rk4")
 """The fixed-step integrators of :class:`puma_sim.dynamics.ArmSimulator`."""
@@ -29,7 +26,7 @@ PARAMETERS = ParamTable("/puma_sim", [
     ParamSpec("dt", 1e-3, "simulation step (s)", read_only=True, float_range=(1e-5, 0.1)),
     ParamSpec("duration", 10.0, "simulated time to run (s); 0 = until stopped", read_only=True,
               float_range=(0.0, 1e6)),
-    ParamSpec("initial_positions", list(Q_INITIAL_TABLE_II),
+    ParamSpec("initial_positions", list(TABLE_II_INITIAL_RAD),
               "initial joint angles (rad), one per joint, within the joint limits; default: the initial angles of Table II (Durmus et al. 2008)",
               read_only=True),
     ParamSpec("robot_description", "",

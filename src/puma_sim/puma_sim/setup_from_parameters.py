@@ -12,7 +12,7 @@ from typing import Any, Mapping
 from gpc_msgs_py.contract import JOINT_NAMES
 from puma_sim.dynamics import ArmDynamics, ArmSimulator
 from puma_sim.measurement import MeasurementModel
-from puma_sim.parameters import INTEGRATORS, MODEL_PARAMETERS, PARAMETERS, Q_INITIAL_TABLE_II  # noqa: F401 (re-export)
+from puma_sim.parameters import INTEGRATORS, MODEL_PARAMETERS, PARAMETERS
 from puma_sim.robot import RobotDescription, RobotModelError, check_positions, load_robot
 
 MODEL_PARAMETER_DEFAULTS: dict[str, Any] = {name: PARAMETERS[name].default for name in MODEL_PARAMETERS}

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Final
 
-from gpc_msgs_py.contract import JOINT_NAMES, TRAJECTORY_NODE
+from gpc_msgs_py.contract import JOINT_NAMES, TABLE_II_DESIRED_RAD, TABLE_II_INITIAL_RAD, TRAJECTORY_NODE
 from gpc_msgs_py.params import ParamSpec, ParamTable
 
 PROFILES: Final[tuple[str, ...]] = ("quintic", "cubic", "trapezoid", "spline", "sinusoid", "step")
@@ -19,10 +19,10 @@ MAX_MOVE_TIME_S: Final = 1.0e6
 """Bound on every time parameter, s."""
 DEFAULT_KNOTS_PER_PERIOD: Final = 64
 """Knots per period of the sinusoid by default."""
-PAPER_INITIAL_RAD: Final = (0.0, -0.0872, 0.3490, -0.3490, -0.0872, 0.0)
-"""Table II of the seed paper (Durmus et al. 2008): initial joint angles, rad."""
-PAPER_DESIRED_RAD: Final = (0.1745, 0.0, 0.5235, -0.1745, 0.3490, 0.6981)
-"""Table II of the seed paper (Durmus et al. 2008): desired joint angles, rad."""
+PAPER_INITIAL_RAD: Final = TABLE_II_INITIAL_RAD
+"""Table II's initial joint angles, rad (:data:`gpc_msgs_py.contract.TABLE_II_INITIAL_RAD`)."""
+PAPER_DESIRED_RAD: Final = TABLE_II_DESIRED_RAD
+"""Table II's desired joint angles, rad (:data:`gpc_msgs_py.contract.TABLE_II_DESIRED_RAD`)."""
 MAX_STREAM_RATE_HZ: Final = 10_000.0
 
 PARAMETERS: Final = ParamTable(TRAJECTORY_NODE, [
