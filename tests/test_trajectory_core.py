@@ -87,6 +87,7 @@ def test_grid_cached_windows_equal_direct_sampling(dt_ns: int, offset_ns: int, c
             got = tr.sample_positions(j, t0_ns, dt_ns, count)
             want = tr.sample((t0_ns + np.arange(1, count + 1) * dt_ns) / 1e9, j)[0]
             np.testing.assert_allclose(got, want, atol=1e-12, rtol=0)
+            np.testing.assert_array_equal(tr.sample_positions_shared(j, t0_ns, dt_ns, count), got)
             got[:] = np.nan  # the caller owns the array: the cache must be unaffected
 
 

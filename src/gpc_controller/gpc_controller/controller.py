@@ -282,10 +282,12 @@ class _Fixed:
         th = model.theta()
         th.flags.writeable = False
         self.theta = th
-        # the arguments of kernels.fixed_step after the histories (the estimator's are unused there)
-        P = np.zeros((th.size, th.size))
-        self.kernel_args = (np.zeros(th.size), P, np.zeros(th.size), np.zeros(7), cfg.N1, cfg.N2, cfg.mode == "rls", self.Mz, self.z, self.H11,
-                            *self.nr.kernel_args)
+        # the constants of kernels.fixed_step_packed
+        Qn, rowsum, urs_hi, urs_lo, Qd, dcurv, par, ipar = self.nr.kernel_args
+        tc = np.array(cfg.t_poly()[1:], dtype=float)
+        fs, iv = kernels.pack_fixed(tc, model.delay, cfg.N1, cfg.N2, cfg.mode == "rls", self.H11, rowsum, urs_hi,
+                                    urs_lo, Qd, dcurv, par)
+        self.packed = (self.Mz, self.z, Qn, fs, ipar, iv)
 
 
 class JointGPC:
@@ -350,6 +352,8 @@ class JointGPC:
         self._G = np.zeros((nw, self._Nu))
         self._f = np.zeros(nw)
         self._out = np.zeros(7)  # u, du, J, fallback, iterations, converged, trace(P)
+        self._apacked = kernels.pack_adaptive(self._tp_a, self._lam, self._u_min, self._u_max, self._d, self._na,
+                                              self._N1, self._N2)
 
     def reconfigure(self, config: GPCConfig) -> None:
         """Apply a new configuration between steps, bumplessly.
@@ -449,15 +453,17 @@ class JointGPC:
         out = self._out
         if not self._adaptive:
             fx = self._fixed
-            kernels.fixed_step(y_rad, yr, u0, *self._step_args(), *fx.kernel_args, self._U, out)
+            Mz, z, Q, fs, ipar, iv = fx.packed
+            kernels.fixed_step_packed(y_rad, yr, u0, self._yf, self._dyf, self._duf, self._U, out, Mz, z, Q, fs, ipar,
+                                      iv)
             u = float(out[0])
             self.last_u_nm = u
             return GPCStep(u, float(out[1]), float(out[2]), int(out[4]), bool(out[5]), (time.perf_counter() - t0) * 1e6,
                            fx.theta, self._trace_fixed, bool(out[3]))
         if self._rls_mode:
-            status = kernels.adaptive_step(y_rad, yr, u0, *self._step_args(), est.theta, est.P, est.theta0,
-                                           est.kernel_settings, self._na, self._tp_a, self._N1, self._N2, self._lam,
-                                           self._u_min, self._u_max, self._G, self._f, out)
+            fs, iv = self._apacked
+            status = kernels.adaptive_step_packed(y_rad, yr, u0, self._yf, self._dyf, self._duf, est.theta, est.P,
+                                                  est.theta0, est.kernel_settings, self._G, self._f, out, fs, iv)
             solved = status != kernels.RLS_SKIPPED
         else:
             status = kernels.filter_and_estimate(y_rad, *self._step_args(), True, est.theta, est.P, est.theta0,
@@ -470,8 +476,8 @@ class JointGPC:
             theta = est.theta.copy()
         elif fx is not None:
             theta = fx.theta
-            kernels.fixed_solve(self._yf, self._duf, yr, self._N1, self._N2, u0, self._rls_mode, *fx.kernel_args[7:],
-                                self._U, self._tc_a, out)
+            Mz, z, Q, fs, ipar, iv = fx.packed
+            kernels.fixed_solve_packed(self._yf, self._duf, yr, u0, self._U, out, Mz, z, Q, fs, ipar, iv)
         else:
             theta = est.theta.copy()
             if self._rls_mode:

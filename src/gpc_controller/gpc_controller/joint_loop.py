@@ -293,7 +293,7 @@ class JointLoop:
         self._last_y = y_rad
         dt_ns = self.dt_ns
         N1, N2 = cfg.N1, cfg.N2
-        yr = traj.sample_positions(self._column, stamp_ns - dt_ns, dt_ns, N2 + 1)  # y_r(t + j dt), j = 0..N2
+        yr = traj.sample_positions_shared(self._column, stamp_ns - dt_ns, dt_ns, N2 + 1)  # y_r(t + j dt), j = 0..N2
         planned: CatchUp | None = None
         if reset is not None or last < 0 or self._new_reference:
             self._new_reference = False

@@ -13,7 +13,9 @@ equations; the tests (``tests/test_kernels.py``) check them against each other o
   :func:`~gpc_controller.predictor.free_response_t`;
 - :func:`analytic_law`: eq. (10) by Cholesky;
 - :func:`fixed_step` and :func:`adaptive_step`: one whole :meth:`~gpc_controller.controller.JointGPC.step`
-  on preallocated state arrays (filtering by 1/T, estimate, prediction, minimisation, history shift).
+  on preallocated state arrays (filtering by 1/T, estimate, prediction, minimisation, history shift);
+  their ``*_packed`` forms take the per-configuration constants as one float and one int vector
+  (:func:`pack_fixed`, :func:`pack_adaptive`), which is how the controller calls them.
 
 Same operations in the same order as the references, so results agree bitwise except where a
 reference calls LAPACK (the Cholesky of eq. 10, the LU of N-R for ``Nu > 3``): there a plain loop
@@ -1115,6 +1117,81 @@ def adaptive_step(y: float, yr: np.ndarray, u0: float, tc: np.ndarray, yf: np.nd
     if status != RLS_SKIPPED:
         adaptive_solve(theta, na, d, tp, yf, duf, yr, N1, N2, lam, u0, umin, umax, G, f, out)
     return status
+
+
+# ------------------------------------------------------------------ packed arguments
+# The per-configuration constants of a step travel as one float vector and one int vector, so that a
+# step is one call with a dozen arguments (numba's dispatch costs per argument). The matrices and z
+# stay arrays of their own: BLAS (np.dot) may round differently on differently aligned memory.
+FI_D, FI_N1, FI_N2, FI_RLS, FI_NT = 0, 1, 2, 3, 4
+N_FI = 5
+AI_D, AI_NA, AI_N1, AI_N2, AI_NT = 0, 1, 2, 3, 4
+N_AI = 5
+
+
+def pack_fixed(tc: np.ndarray, d: int, N1: int, N2: int, rls_mode: bool, H11: float, rowsum: np.ndarray,
+               urs_hi: np.ndarray, urs_lo: np.ndarray, Qd: np.ndarray, dcurv: np.ndarray,
+               par: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The constants of :func:`fixed_step` as :func:`fixed_step_packed` takes them: ``fs, iv``.
+
+    ``fs = [H11, tc, rowsum, urs_hi, urs_lo, Qd, dcurv, par]``, ``iv = [d, N1, N2, rls_mode, nt]``.
+    """
+    fs = np.concatenate((np.array([float(H11)]), tc, rowsum, urs_hi, urs_lo, Qd, dcurv, par))
+    iv = np.array([d, N1, N2, 1 if rls_mode else 0, tc.shape[0]], dtype=np.int64)
+    return fs, iv
+
+
+@njit(cache=True)
+def _unpack_fixed(fs: np.ndarray, iv: np.ndarray, nu: int) -> tuple:
+    """Views of :func:`pack_fixed`'s ``fs``: ``tc, rowsum, urs_hi, urs_lo, Qd, dcurv, par``."""
+    o = 1 + iv[FI_NT]
+    return (fs[1: o], fs[o: o + nu], fs[o + nu: o + 2 * nu], fs[o + 2 * nu: o + 3 * nu], fs[o + 3 * nu: o + 4 * nu],
+            fs[o + 4 * nu: o + 5 * nu], fs[o + 5 * nu: o + 5 * nu + N_PAR])
+
+
+@njit(cache=True)
+def fixed_step_packed(y: float, yr: np.ndarray, u0: float, yf: np.ndarray, dyf: np.ndarray, duf: np.ndarray,
+                      U: np.ndarray, out: np.ndarray, Mz: np.ndarray, z: np.ndarray, Q: np.ndarray, fs: np.ndarray,
+                      ipar: np.ndarray, iv: np.ndarray) -> None:
+    """:func:`fixed_step` with its constants packed by :func:`pack_fixed` (``ipar`` as :func:`nr_solve`)."""
+    tc, rowsum, urs_hi, urs_lo, Qd, dcurv, par = _unpack_fixed(fs, iv, U.shape[0])
+    # theta, P, theta0 and rp are not read without the estimator
+    filter_and_estimate(y, tc, yf, dyf, duf, iv[FI_D], False, tc, Q, tc, tc, out)
+    fixed_solve(yf, duf, yr, iv[FI_N1], iv[FI_N2], u0, iv[FI_RLS] != 0, Mz, z, fs[0], Q, rowsum, urs_hi, urs_lo, Qd,
+                dcurv, par, ipar, U, tc, out)
+
+
+@njit(cache=True)
+def fixed_solve_packed(yf: np.ndarray, duf: np.ndarray, yr: np.ndarray, u0: float, U: np.ndarray, out: np.ndarray,
+                       Mz: np.ndarray, z: np.ndarray, Q: np.ndarray, fs: np.ndarray, ipar: np.ndarray,
+                       iv: np.ndarray) -> None:
+    """:func:`fixed_solve` with its constants packed by :func:`pack_fixed`."""
+    tc, rowsum, urs_hi, urs_lo, Qd, dcurv, par = _unpack_fixed(fs, iv, U.shape[0])
+    fixed_solve(yf, duf, yr, iv[FI_N1], iv[FI_N2], u0, iv[FI_RLS] != 0, Mz, z, fs[0], Q, rowsum, urs_hi, urs_lo, Qd,
+                dcurv, par, ipar, U, tc, out)
+
+
+def pack_adaptive(tp: np.ndarray, lam: np.ndarray, umin: float, umax: float, d: int, na: int, N1: int,
+                  N2: int) -> tuple[np.ndarray, np.ndarray]:
+    """The constants of :func:`adaptive_step` as :func:`adaptive_step_packed` takes them: ``fs, iv``.
+
+    ``fs = [umin, umax, tp, lam]`` (``tc = tp[1:]``), ``iv = [d, na, N1, N2, nt]``.
+    """
+    fs = np.concatenate((np.array([float(umin), float(umax)]), tp, lam))
+    iv = np.array([d, na, N1, N2, tp.shape[0] - 1], dtype=np.int64)
+    return fs, iv
+
+
+@njit(cache=True)
+def adaptive_step_packed(y: float, yr: np.ndarray, u0: float, yf: np.ndarray, dyf: np.ndarray, duf: np.ndarray,
+                         theta: np.ndarray, P: np.ndarray, theta0: np.ndarray, rp: np.ndarray, G: np.ndarray,
+                         f: np.ndarray, out: np.ndarray, fs: np.ndarray, iv: np.ndarray) -> int:
+    """:func:`adaptive_step` with its constants packed by :func:`pack_adaptive`."""
+    nt = iv[AI_NT]
+    tp = fs[2: 3 + nt]
+    lam = fs[3 + nt: 3 + nt + G.shape[1]]
+    return adaptive_step(y, yr, u0, tp[1:], yf, dyf, duf, iv[AI_D], theta, P, theta0, rp, iv[AI_NA], tp, iv[AI_N1],
+                         iv[AI_N2], lam, fs[0], fs[1], G, f, out)
 
 
 def warm() -> None:

@@ -414,12 +414,25 @@ class ReferenceTrajectory:
         numpy.ndarray, shape (count,)
             A new array owned by the caller.
         """
+        values, shared = self._sample(joint_index, t0_ns, dt_ns, count)
+        return values.copy() if shared else values
+
+    def sample_positions_shared(self, joint_index: int, t0_ns: int, dt_ns: int, count: int) -> np.ndarray:
+        """:meth:`sample_positions` without its copy: the array may be a view of the trajectory's cache.
+
+        Same values; the caller reads it and must not modify it (a per-step controller that only
+        reads its reference window saves the copy).
+        """
+        return self._sample(joint_index, t0_ns, dt_ns, count)[0]
+
+    def _sample(self, joint_index: int, t0_ns: int, dt_ns: int, count: int) -> tuple[np.ndarray, bool]:
+        """:meth:`sample_positions`'s values, and whether the array is a view of a grid block."""
         p = self._p[joint_index]
         rel0 = t0_ns - self.start_time_ns
         t = self._t_ns
         last = t[-1]
         if rel0 + dt_ns >= last or t.size == 1:
-            return np.full(count, p[-1])
+            return np.full(count, p[-1]), False
         # grid index m of y_r(t0 + dt): rel = phase + m * dt
         phase = rel0 % dt_ns
         m_first = (rel0 - phase) // dt_ns + 1
@@ -429,20 +442,20 @@ class ReferenceTrajectory:
             i = m_first - block[0]
             values = block[1]
             if i >= 0 and i + count <= values.size:
-                return values[i : i + count].copy()
+                return values[i : i + count], True
         # A block only once the grid has been seen twice in a row (lockstep); off-grid stamps (real
         # time, jitter) would otherwise pay a whole block per call.
         if count > GRID_BLOCK // 4 or (block is None and self._grid_hint.get(key) != m_first - 1):
             if len(self._grid_hint) > 64:
                 self._grid_hint.clear()
             self._grid_hint[key] = m_first
-            return self._window(joint_index, rel0, dt_ns, count)
+            return self._window(joint_index, rel0, dt_ns, count), False
         if len(self._grid) > 32:
             self._grid.clear()
+        # writable, so that a shared window has the type of any other (numba compiles per type)
         values = self._window(joint_index, rel0, dt_ns, GRID_BLOCK)
-        values.setflags(write=False)
         self._grid[key] = (m_first, values)
-        return values[:count].copy()
+        return values[:count], True
 
     def _window(self, joint_index: int, rel0: int, dt_ns: int, count: int) -> np.ndarray:
         """``y_r`` at relative times ``rel0 + j*dt``, ``j = 1..count``, by direct evaluation (new array).
