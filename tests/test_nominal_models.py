@@ -7,16 +7,64 @@ import numpy as np
 import pytest
 
 from config_data import load_effort_limits_nm
-from gpc_bringup.nominal_models import compute_nominal_models, main as nominal_main, render
+from gpc_bringup.nominal_models import compute_nominal_models, inherited_values, main as nominal_main, render
 from gpc_bringup.params_file import ParamFileError, load_param_file, node_parameters
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "src" / "gpc_bringup" / "config" / "paper.yaml"
+REALTIME = REPO / "src" / "gpc_bringup" / "config" / "realtime_processes.yaml"
+NOISY = REPO / "src" / "gpc_bringup" / "config" / "noisy.yaml"
 TAU_MAX_NM = load_effort_limits_nm()
 
 
 def test_paper_yaml_is_up_to_date() -> None:
     assert nominal_main(["--config", str(PAPER), "--check"]) == 0
+
+
+@pytest.mark.parametrize("scenario", [REALTIME, NOISY], ids=lambda p: p.name)
+def test_layered_scenarios_are_up_to_date(scenario: Path) -> None:
+    assert nominal_main(["--config", str(PAPER), "--config", str(scenario), "--check"]) == 0
+
+
+def _scenario(tmp_path: Path, dt: float, joints: str = "") -> Path:
+    path = tmp_path / "rate.yaml"
+    path.write_text(f"puma_sim:\n  ros__parameters:\n    dt: {dt}\n/gpc/*:\n  ros__parameters:\n    dt: {dt}\n"
+                    + joints)
+    return path
+
+
+def _b_lines(value: str = "[0.0, 0.0]") -> str:
+    return "".join(f"/gpc/joint{i}:\n  ros__parameters:\n    model.b: {value}  # generated\n" for i in range(1, 7))
+
+
+def test_layered_write_scales_b_with_dt_squared(tmp_path: Path) -> None:
+    scenario = _scenario(tmp_path, 0.004, _b_lines())
+    assert nominal_main(["--config", str(PAPER), "--config", str(scenario), "--check"]) == 1
+    assert nominal_main(["--config", str(PAPER), "--config", str(scenario), "--write"]) == 0
+    assert nominal_main(["--config", str(PAPER), "--config", str(scenario), "--check"]) == 0
+    paper = compute_nominal_models(PAPER)
+    layered = compute_nominal_models([PAPER, scenario])
+    written = load_param_file(scenario)
+    for joint, m in layered.items():
+        np.testing.assert_allclose(m["model.b"], np.asarray(paper[joint]["model.b"]) * 16.0, rtol=1e-12)
+        assert m["u_init"] == paper[joint]["u_init"]
+        assert written[f"/gpc/{joint}"]["ros__parameters"]["model.b"] == m["model.b"]
+        assert "u_init" not in written[f"/gpc/{joint}"]["ros__parameters"]
+    assert "puma_sim" in written and "# generated" in scenario.read_text()
+
+
+def test_layered_scenario_needs_lines_for_what_changes(tmp_path: Path) -> None:
+    scenario = _scenario(tmp_path, 0.004)
+    text = scenario.read_text()
+    models = compute_nominal_models([PAPER, scenario])
+    with pytest.raises(ParamFileError, match=r"block /gpc/joint1 lacks '# generated' lines for model.b \(earlier files"):
+        render(text, models, inherited_values([PAPER, scenario], models))
+    assert nominal_main(["--config", str(PAPER), "--config", str(scenario), "--check"]) == 2
+
+
+def test_layered_scenario_at_the_same_dt_needs_no_lines(tmp_path: Path) -> None:
+    scenario = _scenario(tmp_path, 0.001)
+    assert nominal_main(["--config", str(PAPER), "--config", str(scenario), "--check"]) == 0
 
 
 def test_models_match_an_independent_double_integrator() -> None:

@@ -16,6 +16,12 @@ hand: for joint i,
 ``gpc_nominal_models [--config FILE] --write`` rewrites the lines marked ``# generated`` in the
 ``/gpc/<joint>`` blocks of the parameter file, keeping every comment; ``--check`` exits 1 when the
 file differs from what the physics gives (the test suite runs it on ``config/paper.yaml``).
+
+With several ``--config`` files (``--config paper.yaml --config realtime_processes.yaml``) the
+physics is computed from the layered parameters, as ``gpc_experiment`` layers them, and only the
+LAST file is rewritten or checked. A scenario holds only what differs: it needs a ``# generated``
+line for a key only where the value the earlier files give is not the physics (a new ``dt``
+changes ``model.b``; a new payload changes ``model.b`` and ``u_init``).
 """
 from __future__ import annotations
 
@@ -23,12 +29,10 @@ import argparse
 import re
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
-import yaml
-
-from gpc_bringup.params_file import ParamFileError, node_parameters
+from gpc_bringup.params_file import ParamFileError, load_param_file, node_parameters
 from gpc_msgs_py.contract import CONTROLLER_NAMESPACE, SIM_NODE
 from gpc_msgs_py.executables import share_file
 
@@ -40,24 +44,44 @@ def default_config() -> Path:
     return share_file("gpc_bringup", "config/paper.yaml")
 
 
-def compute_nominal_models(config_path: Path) -> dict[str, dict[str, Any]]:
+def _paths(config: Path | Sequence[Path]) -> list[Path]:
+    return [Path(config)] if isinstance(config, (str, Path)) else [Path(c) for c in config]
+
+
+def layered_config(config: Path | Sequence[Path]) -> dict[str, Any]:
+    """The parameter document of one file, or of several layered as ``gpc_experiment --config`` does."""
+    paths = _paths(config)
+    if len(paths) == 1:
+        return load_param_file(paths[0])
+    from gpc_bringup.experiment import load_config
+
+    return load_config(paths)
+
+
+def compute_nominal_models(config: Path | Sequence[Path]) -> dict[str, dict[str, Any]]:
     """Return ``{joint: {"model.a", "model.b", "u_init", "u_min", "u_max"}}`` from the physics.
+
+    Parameters
+    ----------
+    config : path or sequence of paths
+        The parameter file, or several layered in order (a later file's value wins).
 
     Raises
     ------
     ValueError
-        A required ``puma_sim`` key is missing (:class:`ParamFileError`) or the simulator's
+        A required ``puma_sim`` key is missing (:class:`ParamFileError`), a file is unusable
+        (:class:`ParamFileError`, :class:`gpc_bringup.errors.ExperimentConfigError`) or the simulator's
         parameters describe no usable arm (:class:`puma_sim.setup_from_parameters.SimParameterError`).
     """
     from gpc_controller.nominal import nominal_joint_model
     from puma_sim.dynamics import ArmDynamics
     from puma_sim.setup_from_parameters import MODEL_PARAMETER_DEFAULTS, robot_from_parameters
 
-    doc = yaml.safe_load(Path(config_path).read_text())
-    sim = node_parameters(doc, SIM_NODE)
+    sim = node_parameters(layered_config(config), SIM_NODE)
     for key in ("dt", "initial_positions", "payload_mass"):
         if key not in sim:
-            raise ParamFileError(f"puma_sim.ros__parameters.{key} is missing from {config_path}")
+            where = " + ".join(map(str, _paths(config)))
+            raise ParamFileError(f"puma_sim.ros__parameters.{key} is missing from {where}")
     robot = robot_from_parameters(sim)
     dyn = ArmDynamics(robot, armature=bool(sim.get("armature", MODEL_PARAMETER_DEFAULTS["armature"])), friction=False)
     q0 = [float(v) for v in sim["initial_positions"]]
@@ -82,8 +106,40 @@ def _fmt(value: Any) -> str:
     return repr(float(value))
 
 
-def render(config_text: str, models: dict[str, dict[str, Any]]) -> str:
-    """Rewrite the ``# generated`` lines of each ``/gpc/<joint>`` block with ``models``."""
+def inherited_values(config: Sequence[Path], models: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """``{joint: {key: value}}`` that the files before the last give each ``/gpc/<joint>`` for the generated keys."""
+    paths = _paths(config)
+    if len(paths) < 2:
+        return {joint: {} for joint in models}
+    doc = layered_config(paths[:-1])
+    prefix = CONTROLLER_NAMESPACE + "/"
+    out: dict[str, dict[str, Any]] = {}
+    for joint in models:
+        params = node_parameters(doc, "/" + prefix + joint)
+        out[joint] = {k: params[k] for k in GENERATED_KEYS if k in params}
+    return out
+
+
+def render(config_text: str, models: dict[str, dict[str, Any]],
+           inherited: dict[str, dict[str, Any]] | None = None) -> str:
+    """Rewrite the ``# generated`` lines of each ``/gpc/<joint>`` block with ``models``.
+
+    Parameters
+    ----------
+    config_text : str
+        The text of the file to rewrite (the last of the layered files).
+    models : dict
+        :func:`compute_nominal_models`.
+    inherited : dict, optional
+        :func:`inherited_values`: what earlier files give. A key the file has no generated line
+        for is accepted when its inherited value already equals the physics. ``None`` (one file):
+        every block needs its generated lines.
+
+    Raises
+    ------
+    ParamFileError
+        A generated value is neither in the file nor correctly inherited.
+    """
     lines = config_text.splitlines(keepends=True)
     block: str | None = None
     seen: dict[str, set[str]] = {j: set() for j in models}
@@ -103,22 +159,33 @@ def render(config_text: str, models: dict[str, dict[str, Any]]) -> str:
             seen[block].add(key)
     for joint, keys in seen.items():
         missing = {"model.b", "u_init", "u_min", "u_max"} - keys
+        if inherited is not None:
+            missing = {k for k in missing
+                       if k not in inherited[joint] or _fmt(inherited[joint][k]) != _fmt(models[joint][k])}
         if missing:
-            raise ParamFileError(f"block {prefix}{joint} lacks '# generated' lines for {sorted(missing)}")
+            if inherited is None:
+                raise ParamFileError(f"block {prefix}{joint} lacks '# generated' lines for {sorted(missing)}")
+            detail = ", ".join(f"{k} (earlier files: {inherited[joint].get(k)!r}, physics: {_fmt(models[joint][k])})"
+                               for k in sorted(missing))
+            raise ParamFileError(f"block {prefix}{joint} lacks '# generated' lines for {detail}")
     return "".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="gpc_nominal_models", description=__doc__.split("\n")[0])
-    parser.add_argument("--config", type=Path, default=None, help="parameter file (default: installed paper.yaml)")
+    parser.add_argument("--config", type=Path, action="append", default=None,
+                        help="parameter file (default: installed paper.yaml); repeat to layer a scenario over it, "
+                             "the last file is the one rewritten or checked")
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--write", action="store_true", help="rewrite the generated lines in place")
     group.add_argument("--check", action="store_true", help="exit 1 if the file is out of date")
     args = parser.parse_args(argv)
-    path = args.config or default_config()
+    config = args.config or [default_config()]
+    path = config[-1]
     try:
         text = Path(path).read_text()
-        new = render(text, compute_nominal_models(Path(path)))
+        models = compute_nominal_models(config)
+        new = render(text, models, inherited_values(config, models) if len(config) > 1 else None)
     except (OSError, ValueError) as exc:
         print(f"gpc_nominal_models: {exc}", file=sys.stderr)
         return 2
@@ -128,7 +195,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.check:
         if new != text:
-            print(f"{path} is out of date: run gpc_nominal_models --config {path} --write", file=sys.stderr)
+            flags = " ".join(f"--config {c}" for c in config)
+            print(f"{path} is out of date: run gpc_nominal_models {flags} --write", file=sys.stderr)
             return 1
         print(f"{path} is up to date")
         return 0
