@@ -12,6 +12,10 @@ the simulator's verdict, the tracking errors, and the load average of the machin
 
     python bench/bench_realtime.py [--rates 1000 250 100 50] [--repeat 1] [--layout processes|composed]
     python bench/bench_realtime.py --rates 50 --repeat 3 --scenario src/gpc_bringup/config/realtime_processes.yaml
+    python bench/bench_realtime.py --rates 100 50 --settle 10     # the steady state after the start-up
+
+A rate "holds" when the run exits 0 with zero deadline misses (with ``--settle``: zero misses
+between sim time S and the end).
 """
 from __future__ import annotations
 
@@ -185,6 +189,8 @@ def main(argv: list[str] | None = None) -> int:
                         "judge the misses after S (from the simulator's /diagnostics)")
     p.add_argument("--keep", type=Path, default=None, help="keep the scenarios and runs in this directory")
     args = p.parse_args(argv)
+    if args.scenario is not None and (args.settle > 0 or len(args.rates) != 1):
+        p.error("--scenario runs one file: give one --rate (its dt) and no --settle")
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench_realtime_") as scratch:
         tmp = str(args.keep or scratch)
