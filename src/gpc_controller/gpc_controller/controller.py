@@ -306,6 +306,8 @@ class JointGPC:
         config.validate()
         self.config = config
         self.compiled = bool(compiled)
+        if self.compiled:
+            kernels.ensure_loaded()
         self._estimator: RLSEstimator | None = None
         self._build(config)
         self.last_u_nm = float(config.u_init)

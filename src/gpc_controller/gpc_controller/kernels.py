@@ -1194,6 +1194,22 @@ def adaptive_step_packed(y: float, yr: np.ndarray, u0: float, yf: np.ndarray, dy
                          iv[AI_N2], lam, fs[0], fs[1], G, f, out)
 
 
+_LOADED = False
+
+
+def ensure_loaded() -> None:
+    """Load every kernel once per process (from numba's cache; compiled if it is missing).
+
+    :class:`~gpc_controller.controller.JointGPC` calls it when it is built, so that a run's first
+    step does not wait for numba to load them: a controller node would otherwise answer its first
+    state late, which holds up a lockstep start and misses real-time deadlines meanwhile.
+    """
+    global _LOADED
+    if not _LOADED:
+        _LOADED = True
+        warm()
+
+
 def warm() -> None:
     """Compile every kernel (numba caches them on disk) by running one small RLS and one N-R loop."""
     from gpc_controller.controller import GPCConfig, JointGPC
