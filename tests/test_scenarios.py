@@ -5,6 +5,8 @@
 - ``payload_sweep.yaml`` (payloads 0-10 kg, the 5 kg models unchanged): worst final error <= 1e-5 rad
   (achieved 4.5e-12 N-R, 9.2e-7 RLS at 7.5 kg and <= 4.7e-11 elsewhere), worst max tracking error
   4.8e-4 / 2.9e-3 rad, 0 s at a torque limit;
+- ``realtime_processes.yaml`` layered on ``paper.yaml`` (50 Hz, models generated for that dt): worst
+  final error <= 1e-5 rad (achieved 4.0e-7 N-R, 8.0e-10 RLS);
 - the sweep path (:func:`gpc_bringup.offline.run_sweep`) on a small grid: one row per point, in grid
   order, in the CSV as returned, finite and within bounds.
 
@@ -26,6 +28,7 @@ from gpc_msgs_py.executables import share_file
 
 PAPER = "config/paper.yaml"
 NOISY = (PAPER, "config/noisy.yaml")
+REALTIME_PROCESSES = (PAPER, "config/realtime_processes.yaml")
 COUNT_RAD = 2 * np.pi / 62832.0
 LIMIT_CYCLE_WINDOW_S = 2.0
 
@@ -85,6 +88,14 @@ def test_payload_sweep(offline_run, mode: str) -> None:
 
 
 SMALL_GRID = {"duration": 1.0, "grid": {"mode": ["nr", "rls"], "puma_sim:payload_mass": [0.0, 10.0]}}
+
+
+@pytest.mark.parametrize("mode", ["nr", "rls"])
+def test_realtime_processes_scenario_tracks_at_50_hz(offline_run, mode: str) -> None:
+    run, metrics = offline_run(REALTIME_PROCESSES, mode)
+    assert run.dt_s == pytest.approx(0.02)
+    overall = metrics["overall"]
+    assert overall["final_error_max_abs_rad"] <= 1e-5, overall
 
 
 def test_sweep_path_writes_one_row_per_point(tmp_path: Path, effort_limits_nm: tuple[float, ...]) -> None:
