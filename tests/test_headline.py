@@ -4,8 +4,8 @@ The offline engine steps the same cores in the order lockstep steps them (``test
 test_offline_equivalence.py`` holds the two equal), so these are the numbers of the README's
 "Results against the paper" table. The full 10 s run of each mode is computed once per session
 (the ``offline_run`` fixture) and every measure comes from :func:`gpc_bringup.metrics.compute_metrics`.
-Bounds are about 10x what the runs achieve (README: final error 2.7e-12 / 7.8e-12 rad, max
-tracking error 7.0e-6 / 2.8e-6 rad, final end-effector error 9.4e-10 / 3.7e-9 mm, 0 s at a limit,
+Bounds are about 10x what the runs achieve (README: final error 2.4e-12 / 4.8e-12 rad, max
+tracking error 7.0e-6 / 2.9e-6 rad, final end-effector error 9.2e-10 / 2.9e-9 mm, 0 s at a limit,
 100 % converged), and never looser than the README's "about 10x" headline claims, so a tenfold
 regression of any headline figure fails here.
 """
