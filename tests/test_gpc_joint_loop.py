@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gpc_controller.controller import GPCConfig
-from gpc_controller.joint_loop import CatchUpError, CatchUpLimits, JointLoop
+from gpc_controller.joint_loop import MAX_MISSED_STEPS, CatchUpError, CatchUpLimits, JointLoop
 from gpc_controller.limits import EffortLimitError, check_effort_limits, load_robot_limits
 from gpc_controller.parameters import joint_loop_from_parameters
 from gpc_msgs_py.trajectory import ReferenceTrajectory
@@ -81,6 +81,20 @@ def test_reset_jump_detector(jump: float, resets: int) -> None:
     if resets:
         assert "reset_jump=0.002 rad" in ans.reset
         assert ans.catch_up is not None and ans.catch_up.gap_rad == pytest.approx(y + jump)
+
+
+@pytest.mark.parametrize("missed, resets", [(MAX_MISSED_STEPS, 0), (MAX_MISSED_STEPS + 1, 1), (500, 1)])
+def test_missed_states_restart_the_histories(missed: int, resets: int) -> None:
+    """A controller that comes back after missing states (a restarted or stalled one) does not take
+    the jump across them for one sample's increment."""
+    loop = _loop(_hold(0.0))
+    _plant(loop, 50)
+    k = 49 + missed + 1
+    ans = loop.step(k * DT_NS, 1e-3, 0.0)  # an increment below reset_jump: only the gap can reset
+    assert loop.resets == resets
+    assert (ans.reset is not None) == bool(resets)
+    if resets:
+        assert f"{missed} states missed" in ans.reset
 
 
 def test_stamp_going_back_restarts_core_and_estimate() -> None:

@@ -6,8 +6,10 @@ state, so the two engines are equal by construction. For each state ``(t, y, qdo
 1. answers a repeated stamp with the held command (the estimator and solver do not run again);
 2. detects a reset: a stamp going back (a restarted simulator: histories and RLS estimate restart,
    the input at rest is ``u_init``), or a one-step change of the position's increment larger than
-   ``reset_jump`` (an arm put back at the same clock: histories restart, estimate kept), or a reset
-   the caller announces (:meth:`JointLoop.announce_reset`);
+   ``reset_jump`` (an arm put back at the same clock: histories restart, estimate kept), more than
+   ``MAX_MISSED_STEPS`` states missed since the last one answered (its histories no longer describe
+   consecutive samples, so they restart, estimate kept), or a reset the
+   caller announces (:meth:`JointLoop.announce_reset`);
 3. builds the reference window ``y_r(t + j dt)``, ``j = 0..N2``, from the trajectory sampled at the
    controller's own ``dt``; when the joint starts (or restarts, or resets, or receives a new
    trajectory) farther than ``catchup.threshold`` from its reference, a smooth **catch-up** is blended
@@ -31,6 +33,8 @@ __all__ = ["CatchUp", "CatchUpError", "CatchUpLimits", "JointLoop", "LoopStep"]
 from gpc_msgs_py.trajectory import ReferenceTrajectory
 
 NS_PER_S = 1_000_000_000
+MAX_MISSED_STEPS = 10
+"""More states than this missed between two answered ones restart the histories (module docstring)."""
 _PLAN_GRID = 257
 _PLAN_GROWTH = 1.1
 _PLAN_MAX_ROUNDS = 200
@@ -278,6 +282,10 @@ class JointLoop:
         elif last >= 0 and stamp_ns < last:
             gpc.reset(y_rad, cfg.u_init, estimator=True)
             reset = f"state stamp went back ({stamp_ns} < {last} ns): simulator restart, core and estimate reset"
+        elif last >= 0 and stamp_ns - last > (MAX_MISSED_STEPS + 1) * self.dt_ns:
+            gpc.reset(y_rad, self.last_u_nm)
+            reset = (f"{(stamp_ns - last) // self.dt_ns - 1} states missed since {last} ns (> {MAX_MISSED_STEPS}): "
+                     "histories restarted")
         elif last >= 0 and abs((y_rad - self._last_y) - self._last_dy) > self.reset_jump_rad:
             # A second difference this large is an acceleration no joint can have (a simulator reset
             # or a restarted arm at the same clock): restart the histories instead of learning it.
