@@ -142,16 +142,18 @@ def realtime_composed(exe: Path, out: Path, mode: str, duration: float, config: 
     if not report_file.is_file():
         return {"exit_code": r.returncode, "error": "no report.json", "stderr_tail": r.stderr[-2000:]}
     report = json.loads(report_file.read_text())
-    timing = report["extra"]["timing"][mode]
-    run = report[mode]
+    timing = report.get("extra", {}).get("timing", {}).get(mode, {})  # absent when the run was invalid
+    run = report.get(mode, {})
     status = timing.get("sim_status", {})
+    sim_s, wall_s = timing.get("sim_time_s"), timing.get("stepping_wall_s")
     return {
         "exit_code": r.returncode, "valid": run.get("valid"), "invalid_reasons": run.get("invalid_reasons"),
-        "sim_time_s": timing["sim_time_s"], "stepping_wall_s": timing["stepping_wall_s"],
-        "wall_over_sim": timing["stepping_wall_s"] / timing["sim_time_s"] if timing["sim_time_s"] else None,
+        "realtime": run.get("realtime"), "sim_time_s": sim_s, "stepping_wall_s": wall_s,
+        "wall_over_sim": wall_s / sim_s if sim_s and wall_s else None,
         "deadline_misses": status.get("deadline_misses"), "overruns": status.get("overruns"),
         "latency_us": {k: status.get(f"latency_us.{k}") for k in ("p50", "p99", "max")},
-        "track_max_rad": max(j["track_max_run_rad"] for j in run["joints"].values()),
+        "track_max_rad": max((j["track_max_run_rad"] for j in run.get("joints", {}).values()), default=None),
+        "stderr_tail": r.stderr[-600:] if r.returncode else "",
     }
 
 
