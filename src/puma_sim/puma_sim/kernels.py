@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 from numba import njit
+from puma_sim.errors import UnsupportedModelError
 
 # Row layout of the packed simulator (one column per joint; scalars sit in column 0).
 R_ROT = 0          # 9: rotation of the joint placement in its parent's frame (row-major)
@@ -56,10 +57,6 @@ STEP_BEYOND_LIMITS = 2
 STEP_NAN = 4
 
 _AXES = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
-
-
-class UnsupportedModelError(ValueError):
-    """The Pinocchio model has a joint the compiled kernels do not handle (only 1-DOF revolute joints)."""
 
 
 def _skew(v: np.ndarray) -> np.ndarray:

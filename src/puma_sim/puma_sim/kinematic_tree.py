@@ -14,12 +14,9 @@ from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
+from puma_sim.errors import KinematicTreeError
 
 SUPPORTED_JOINT_TYPES = ("revolute", "continuous", "fixed")
-
-
-class KinematicTreeError(ValueError):
-    """The URDF cannot be turned into a tree of revolute and fixed joints; the message names the joint."""
 
 
 def quaternion_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 import yaml
+from puma_sim.errors import RobotModelError
 
 if TYPE_CHECKING:
     import pinocchio as pin
@@ -25,10 +26,6 @@ PACKAGE = "puma_sim"
 ROBOT_FILE = "config/puma560.yaml"
 FLANGE_FRAME_NAME = "flange"
 _MAX_PAYLOAD_KG = 1000.0
-
-
-class RobotModelError(ValueError):
-    """The robot description is invalid; the message names the key and the offending value."""
 
 
 @dataclass(frozen=True)

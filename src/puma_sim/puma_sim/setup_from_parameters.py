@@ -14,13 +14,10 @@ from puma_sim.dynamics import ArmDynamics, ArmSimulator
 from puma_sim.measurement import MeasurementModel
 from puma_sim.parameters import INTEGRATORS, MODEL_PARAMETERS, PARAMETERS
 from puma_sim.robot import RobotDescription, RobotModelError, check_positions, load_robot
+from puma_sim.errors import SimParameterError
 
 MODEL_PARAMETER_DEFAULTS: dict[str, Any] = {name: PARAMETERS[name].default for name in MODEL_PARAMETERS}
 """The parameters that define the simulated arm, with the node's defaults."""
-
-
-class SimParameterError(ValueError):
-    """A simulator parameter is invalid; the message names the parameter and its value."""
 
 
 def _shown(source: str) -> str:

@@ -40,14 +40,11 @@ from puma_sim.robot import (
     dh_transform,
     load_robot,
 )
+from puma_sim.errors import UrdfError
 
 URDF_FILE = "urdf/puma560.urdf"
 BASE_LINK = "base_link"
 _EPS_M = 1e-9
-
-
-class UrdfError(RobotModelError):
-    """A URDF text or file is unusable; the message names the file, element and value."""
 
 
 def link_name(index: int) -> str:
