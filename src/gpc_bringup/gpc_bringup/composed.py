@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any, Callable, Collection, Sequence
 
 from gpc_bringup.params_file import load_param_file
+from gpc_msgs_py.node_runtime import wait_for_acks
 from gpc_msgs_py.contract import (
     CLOCK_TOPIC,
     EXIT_INTERRUPTED,
@@ -75,24 +76,6 @@ SWITCH_INTERVAL_S = 0.0002
 ACK_TIMEOUT_S = 8.0
 """How long the composed process waits, after the run, for its subscribers (the recorder) to acknowledge
 every message still in its publishers' reliable histories (within the launcher's 10 s grace)."""
-
-
-def wait_for_acks(nodes: Sequence[Any], timeout_s: float) -> list[str]:
-    """Wait until every subscriber has acknowledged what ``nodes`` published; return the topics still unacknowledged.
-
-    A reliable message that a lagging subscriber has not received yet is lost when its publisher's
-    process exits: the recorder of another process would miss the run's last states.
-    """
-    from rclpy.duration import Duration
-
-    deadline = time.monotonic() + timeout_s
-    late: list[str] = []
-    for node in nodes:
-        for pub in node.publishers:
-            left = max(0.0, deadline - time.monotonic())
-            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
-                late.append(pub.topic_name)
-    return late
 
 
 class StackStartError(RuntimeError):

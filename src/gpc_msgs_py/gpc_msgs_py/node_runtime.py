@@ -134,6 +134,25 @@ class Rejections:
             self._node.get_logger().warning(f"rejected {kind} (#{self.counts[kind]}): {detail}")
 
 
+def wait_for_acks(nodes: Sequence[Node], timeout_s: float) -> list[str]:
+    """Wait until every subscriber has acknowledged what ``nodes`` published; return the topics still unacknowledged.
+
+    A reliable message that a lagging subscriber (a recorder behind on a loaded machine) has not
+    received yet is lost when its publisher's process exits, so a node that ends a run calls this
+    before it is destroyed. At most ``timeout_s`` in all.
+    """
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout_s
+    late: list[str] = []
+    for node in nodes:
+        for pub in node.publishers:
+            left = max(0.0, deadline - time.monotonic())
+            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                late.append(pub.topic_name)
+    return late
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """Init rclpy, build the node with ``factory``, spin until shutdown, and clean up.
 

@@ -67,7 +67,9 @@ from gpc_msgs_py.contract import (
 )
 from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.messages import parse_effort_command
-from gpc_msgs_py.node_runtime import ConfigError, Rejections, check_overrides, declare_parameters, run_node
+from gpc_msgs_py.node_runtime import (
+    ConfigError, Rejections, check_overrides, declare_parameters, run_node, wait_for_acks,
+)
 from gpc_msgs_py.qos import CLOCK_QOS, COMMAND_QOS, LATCHED_QOS, STATE_QOS, STATUS_QOS
 from puma_sim.parameters import MODEL_PARAMETERS, PARAMETERS
 from puma_sim.run_health import RunLimits
@@ -81,6 +83,8 @@ MAX_FREE_RUN_STEPS_PER_TICK = 200
 MAX_CATCH_UP_STEPS_PER_TICK = 200
 SATURATION_WARN_PERIOD_S = 2.0
 RESET_WAIT_S = 1.0
+CLOSE_ACK_TIMEOUT_S = 5.0
+"""How long the simulator waits at the end for its subscribers to take the last states (within the launcher's grace)."""
 """Wall time the reset service waits for the in-loop thread to take the reset."""
 IN_LOOP_WAIT_S = 0.0005
 """In-loop lockstep: the loop's sleep while an attached controller has not answered."""
@@ -478,6 +482,17 @@ class PumaSimNode(Node):
             response.message = f"the loop did not take the reset within {RESET_WAIT_S:g} s"
         self.get_logger().info(response.message)
         return response
+
+    def close(self) -> None:
+        """At the end of a run, wait (bounded) until the subscribers have taken the last states.
+
+        The recorder of another process, behind on a loaded machine, would otherwise lose the run's
+        tail when this process exits.
+        """
+        if self._finished_at is not None:
+            late = wait_for_acks([self], CLOSE_ACK_TIMEOUT_S)
+            if late:
+                self.get_logger().warning(f"not acknowledged by every subscriber within {CLOSE_ACK_TIMEOUT_S:g} s: {late}")
 
     # ---------------------------------------------------------------------------------------------- in-loop
     def attach_in_loop(self, controllers: Sequence[InLoopController], observers: Sequence[StateObserver] = ()) -> None:
