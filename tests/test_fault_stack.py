@@ -51,10 +51,12 @@ TRACK_MAX_RAD = {"nr": 6e-5, "rls": 2e-5}
 # run); 7e-6 .. 1.2e-5 after a reset, whose step depends on when the service call lands (800 + ~100)
 MID_MOVE_TOL_RAD = {"kill_and_start": 7e-5, "reset_service": 2e-4}
 # (how, mode) -> max tracking error from 200 steps after the fault; achieved 6.3e-6, 2.1e-6 (restart:
-# a fresh run) and 8.8e-5 .. 1.5e-3, 3.9e-5 .. 4.8e-5 (reset: a set-point step back to the start while
-# the move runs on; the reset step depends on when the service call lands)
+# a fresh run) and 8.8e-5 .. 1.5e-3, 8.8e-5 .. 5.6e-4 (reset: a set-point step back to the start while
+# the move runs on; the reset step depends on when the service call lands, and the RLS re-estimation
+# through that transient moves by a factor of 2 with rounding: offline, the compiled and the reference
+# controller give 6.2e-4 and 1.2e-3 rad on joint 2 for the same reset)
 RECOVERY_TOL_RAD = {("kill_and_start", "nr"): 6e-5, ("kill_and_start", "rls"): 2e-5,
-                    ("reset_service", "nr"): 1.5e-2, ("reset_service", "rls"): 4e-4}
+                    ("reset_service", "nr"): 1.5e-2, ("reset_service", "rls"): 1.5e-3}
 
 
 def _tau_max_nm() -> np.ndarray:
