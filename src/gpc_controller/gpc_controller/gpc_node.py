@@ -57,7 +57,7 @@ from gpc_msgs_py.contract import (
 )
 from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.messages import make_effort_command, parse_joint_state
-from gpc_msgs_py.node_runtime import ConfigError, Rejections, check_overrides, declare_parameters, run_node
+from gpc_msgs_py.node_runtime import ConfigError, Rejections, call_now, check_overrides, declare_parameters, run_node
 from gpc_msgs_py.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS, STATUS_QOS
 from gpc_msgs_py.status import StatusAggregator
 from gpc_msgs_py.trajectory import ReferenceTrajectory, TrajectoryError
@@ -73,7 +73,7 @@ class GPCNode(Node):
     def __init__(self, *, in_loop: bool = False, **kwargs: Any) -> None:
         super().__init__("gpc_node", **kwargs)
         self.in_loop = bool(in_loop)
-        self.call_in_loop: Callable[[Callable[[], None]], None] = _call_now
+        self.call_in_loop: Callable[[Callable[[], None]], None] = call_now
         """Where changes from the executor's thread are applied: at once, or the in-loop simulator's queue."""
         try:
             declare_parameters(self, PARAMETERS)
@@ -291,10 +291,6 @@ class GPCNode(Node):
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
         self._diag_pub.publish(arr)
-
-
-def _call_now(fn: Callable[[], None]) -> None:
-    fn()
 
 
 def main(args: list[str] | None = None) -> None:

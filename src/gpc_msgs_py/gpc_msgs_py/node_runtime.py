@@ -134,6 +134,11 @@ class Rejections:
             self._node.get_logger().warning(f"rejected {kind} (#{self.counts[kind]}): {detail}")
 
 
+def call_now(fn: Callable[[], None]) -> None:
+    """Run ``fn`` at once: a node's ``call_in_loop`` when no in-loop simulator queues its changes."""
+    fn()
+
+
 def wait_for_acks(nodes: Sequence[Node], timeout_s: float) -> list[str]:
     """Wait until every subscriber has acknowledged what ``nodes`` published; return the topics still unacknowledged.
 

@@ -38,7 +38,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC, ROBOT_DESCRIPTION_TOPIC, TF_TOPIC
-from gpc_msgs_py.node_runtime import ConfigError, Rejections, check_overrides, declare_parameters, run_node
+from gpc_msgs_py.node_runtime import ConfigError, Rejections, call_now, check_overrides, declare_parameters, run_node
 from gpc_msgs_py.qos import LATCHED_QOS, STATE_QOS, STATUS_QOS
 from puma_sim.kinematic_tree import KinematicTree, KinematicTreeError
 from puma_sim.state_publisher_parameters import PARAMETERS
@@ -73,7 +73,7 @@ class StatePublisherNode(Node):
     def __init__(self, *, in_loop: bool = False, **kwargs: Any) -> None:
         super().__init__(PARAMETERS.label.lstrip("/"), **kwargs)
         self.in_loop = bool(in_loop)
-        self.call_in_loop: Callable[[Callable[[], None]], None] = _call_now
+        self.call_in_loop: Callable[[Callable[[], None]], None] = call_now
         """Where a new description is applied: at once, or between the in-loop simulator's steps."""
         declare_parameters(self, PARAMETERS)
         check_overrides(self)
@@ -187,10 +187,6 @@ class StatePublisherNode(Node):
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(arr)
-
-
-def _call_now(fn: Callable[[], None]) -> None:
-    fn()
 
 
 def main(args: list[str] | None = None) -> int:
