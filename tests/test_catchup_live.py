@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gpc_bringup.supervisor import RESPAWN_ENV
 from gpc_msgs_py.contract import JOINT_NAMES, SimDiag
 from rostest_utils import wait_until
 from test_fault_stack import Observer, gpc_argv, observer, start_stack, write_params  # noqa: F401
@@ -38,7 +39,7 @@ def test_restarted_controller_catches_up_mid_move(start_node, observer: Observer
                "the joint3 timeout event", observer.spin)
     k_fault = int(next(e for e in observer.events if e["joint"] == "joint3" and e["event"] == "start")["step"])
     observer.wait_step(k_fault + 1500)  # the reference runs on while the joint is braked
-    restarted = start_node(gpc_argv(params, "joint3"), "gpc_joint3_restarted")
+    restarted = start_node(gpc_argv(params, "joint3"), "gpc_joint3_restarted", extra_env=RESPAWN_ENV)
     try:
         wait_until(lambda: any(e["joint"] == "joint3" and e["event"] == "end" for e in observer.events), 60.0,
                    "joint3 re-adopted", observer.spin)

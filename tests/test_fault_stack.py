@@ -33,6 +33,7 @@ import numpy as np
 import pytest
 import yaml
 
+from gpc_bringup.supervisor import RESPAWN_ENV
 from gpc_msgs_py.contract import (DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, JOINT_NAMES, JOINT_STATES_TOPIC,
                                   REFERENCE_TRAJECTORY_TOPIC, SIM_STATUS_NAME, SimDiag)
 from gpc_msgs_py.executables import resolve_executable, share_file
@@ -230,7 +231,7 @@ def test_killed_controller_is_braked_then_restarted_bumplessly(start_node, obser
     start_ev = next(e for e in observer.events if e["joint"] == "joint2" and e["event"] == "start")
     k_fault = int(start_ev["step"])
     observer.wait_step(k_fault + 300)  # held 20 steps, then braked while joint3 keeps the loop going
-    restarted = start_node(gpc_argv(params, "joint2"), "gpc_joint2_restarted")
+    restarted = start_node(gpc_argv(params, "joint2"), "gpc_joint2_restarted", extra_env=RESPAWN_ENV)
     try:
         wait_until(lambda: any(e["joint"] == "joint2" and e["event"] == "end" for e in observer.events), 60.0,
                    "joint2 re-adopted", observer.spin)
@@ -286,7 +287,7 @@ def test_simulator_restart_reinitialises_controllers(start_node, observer: Obser
     if how == "kill_and_start":
         procs["sim"].proc.send_signal(signal.SIGKILL)
         procs["sim"].proc.wait(10)
-        sim = start_node(sim_argv(params), "puma_sim_restarted")
+        sim = start_node(sim_argv(params), "puma_sim_restarted", extra_env=RESPAWN_ENV)
         end_k = n
     else:
         from std_srvs.srv import Trigger

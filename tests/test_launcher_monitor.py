@@ -6,6 +6,7 @@ stand-in object answering the three rclpy graph queries the guard uses.
 from __future__ import annotations
 
 import argparse
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,7 +22,16 @@ from gpc_bringup.monitor import (
     sim_log_timing,
     uncontrolled_s,
 )
-from gpc_bringup.supervise import OWN_NODES, add_arguments, check_arguments
+from gpc_bringup.supervise import (
+    DISCOVERY_S,
+    OWN_NODES,
+    GraphWatch,
+    RunContext,
+    RunInvalid,
+    StopFlag,
+    add_arguments,
+    check_arguments,
+)
 from gpc_msgs_py.contract import (
     CONTROLLER_NAMESPACE,
     DIAGNOSTICS_TOPIC,
@@ -224,3 +234,41 @@ def test_start_gate_counts_only_the_runs_subscribers(stack_graph: Graph) -> None
     gate = compute_gate(stack_graph, "/mcap_recorder", None, counted={*OWN_NODES, "/gpc_experiment_1"})
     assert gate == [f"{JOINT_STATES_TOPIC}:7", "/clock:1", "/flange_pose:1", "/sim/true_joint_states:1",
                     "/robot_description:1", f"{DIAGNOSTICS_TOPIC}:2"]
+
+
+class LeavingGraphMonitor:
+    """A monitor whose graph holds ``fqn`` until ``leaves_after_s`` of spinning have passed."""
+
+    name = "/gpc_experiment_1"
+
+    def __init__(self, fqn: str, leaves_after_s: float) -> None:
+        self.node = Graph()
+        self.node.add(fqn, subs=(JOINT_STATES_TOPIC,))
+        self._leaves_at = time.monotonic() + leaves_after_s
+
+    def spin(self, timeout_s: float) -> None:
+        time.sleep(timeout_s)
+        if time.monotonic() >= self._leaves_at:
+            self.node = Graph()
+
+
+def watch_on(monitor: LeavingGraphMonitor, ghosts: dict[str, float]) -> GraphWatch:
+    ctx = RunContext(config={}, out=Path("."), env={}, domain_id=7, monitor=monitor, stop=StopFlag(),  # type: ignore[arg-type]
+                     duration_s=None, realtime=False, composed=False, start_timeout_s=1.0, stall_timeout_s=1.0,
+                     grace_s=1.0, ghosts=ghosts)
+    return GraphWatch(ctx)
+
+
+def test_the_next_mode_waits_for_the_ghost_of_a_stopped_node() -> None:
+    # The earlier mode's /gpc/joint1 stays discovered past the intruder deadline (its goodbye was lost):
+    # the start waits for it to leave, then the name is no longer tolerated.
+    watch = watch_on(LeavingGraphMonitor("/gpc/joint1", DISCOVERY_S + 1.0), {"/gpc/joint1": time.monotonic() + 30.0})
+    watch.before_start(vanish_s=0.2)
+    assert watch.ctx.ghosts == {}
+
+
+@pytest.mark.parametrize("ghosts", [{}, {"/gpc/joint1": 0.0}], ids=["not the launcher's", "tolerance over"])
+def test_a_run_name_that_stays_is_an_intruder_at_the_start(ghosts: dict[str, float]) -> None:
+    watch = watch_on(LeavingGraphMonitor("/gpc/joint1", 60.0), ghosts)
+    with pytest.raises(RunInvalid, match="domain 7: node /gpc/joint1 is already running"):
+        watch.before_start(vanish_s=0.2)

@@ -373,8 +373,7 @@ def run_one(ctx: RunContext, mode: str) -> RunResult:
 def _stop(ctx: RunContext, groups: Sequence[Sequence[ManagedProcess]]) -> None:
     stop_all(groups, ctx.grace_s)
     for p in (p for g in groups for p in g):
-        code = p.poll()
-        if code is not None and code < 0:
+        if p.poll() is not None:
             note_death(ctx, p)
 
 

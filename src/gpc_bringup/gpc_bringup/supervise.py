@@ -219,25 +219,35 @@ class GraphWatch:
 
         Nothing of the run runs yet, so a node holding one of its names, or a foreign endpoint on its
         topics, is an intruder, unless it goes away within ``vanish_s`` more (an earlier run's node
-        still leaving). Ghosts of this launcher's own dead nodes are let be.
+        still leaving). A name of one of this launcher's own stopped nodes (an earlier mode's, see
+        :func:`note_death`) may stay discovered until its DDS lease runs out: the start waits for it
+        to leave, until its ghost tolerance ends, so that the run starts on a graph without it.
         """
         started = time.monotonic()
-        tolerated = {n: 1 for n in self.own if n in self.ctx.ghosts}
         while True:
             self.ctx.monitor.spin(0.05)
             if self.ctx.stop.set:
                 raise Interrupted("interrupted while checking the ROS graph")
             found = find_intrusions(self.ctx.monitor.node, self.own, ignore=(self.ctx.monitor.name, *self.ctx.allowed_nodes),
-                                    tolerated=tolerated, own_running=0)
-            elapsed = time.monotonic() - started
+                                    own_running=0)
+            now = time.monotonic()
+            elapsed = now - started
             if not found and elapsed > DISCOVERY_S:
+                for name in self.own:  # gone from the graph: no longer tolerated as a ghost
+                    self.ctx.ghosts.pop(name, None)
                 return
-            if found and elapsed > DISCOVERY_S + vanish_s:
-                raise RunInvalid(intrusion_message(self.ctx.domain_id, found))
+            # A ghost whose tolerance has ended is an intruder like any other.
+            intruders = [f for f in found if not (f.kind == "name" and now < self.ctx.ghosts.get(f.node, 0.0))]
+            if intruders and elapsed > DISCOVERY_S + vanish_s:
+                raise RunInvalid(intrusion_message(self.ctx.domain_id, intruders))
 
 
 def note_death(ctx: RunContext, p: ManagedProcess) -> None:
-    """Remember that ``p``'s node may linger on the graph as a ghost for :data:`GHOST_TOLERANCE_S`."""
+    """Remember that ``p``'s node may linger on the graph as a ghost for :data:`GHOST_TOLERANCE_S`.
+
+    Called for every node the launcher stopped or saw die: a SIGKILLed participant stays discovered
+    until its lease runs out, and a clean exit's goodbye can be lost on a loaded machine.
+    """
     if p.fqn:
         ctx.ghosts[p.fqn] = time.monotonic() + GHOST_TOLERANCE_S
 

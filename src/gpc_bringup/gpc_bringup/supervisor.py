@@ -26,6 +26,13 @@ DOMAIN_MIN, DOMAIN_MAX = 1, 101
 _PR_SET_PDEATHSIG = 1
 
 
+RESPAWN_ENV: dict[str, str] = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+"""Environment a respawned node gets on top of the run's: UDP only. A process killed by a signal can
+leave its Fast DDS shared-memory port unusable, and a participant that reopens it is then discovered
+but receives nothing (eProsima/Fast-DDS issues 2811 and 5469). Over UDP on loopback the new process
+reaches every node of the run, which keep their shared memory among themselves."""
+
+
 DOMAIN_COOLDOWN_S = 30.0
 """A domain released less than this long ago is taken only if no other is free: a participant killed
 with SIGKILL is still "discovered" by Fast DDS until its lease (20 s by default) runs out, and its
@@ -176,13 +183,14 @@ class ManagedProcess:
                 self.proc.send_signal(sig)
 
     def respawn(self, env: dict[str, str], note: str) -> None:
-        """Start the same command line again after the process ended; its log gets ``note`` and then the new output."""
+        """Start the same command line again after the process ended, with :data:`RESPAWN_ENV`; its log gets
+        ``note`` and then the new output."""
         if self.alive():
             raise RuntimeError(f"{self.fqn or self.name} (pid {self.pid}) still runs")
         self.respawns += 1
         with open(self.log_path, "ab") as fh:
             fh.write(f"\n--- {note} ---\n".encode())
-        self.start(env, append=True)
+        self.start({**env, **RESPAWN_ENV}, append=True)
 
     def tail(self, lines: int = 20) -> str:
         """The last ``lines`` lines of the log."""
