@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import threading
 from pathlib import Path
 
 import pytest
@@ -89,6 +90,31 @@ def test_bad_config_files(exe: Path, tmp_path: Path, text: str, message: str) ->
         load_config(bad)
     r = run(exe, "--config", str(bad), cwd=tmp_path)
     assert message in _one_error_line(r)
+
+
+def test_a_rewritten_params_file_is_never_seen_in_part(small_config: Path, tmp_path: Path) -> None:
+    # The launcher rewrites params.yaml (the simulator's gate) while the run's nodes may be reading it;
+    # once a controller read it empty and exited 2. A reader must see one whole file or the other.
+    doc = load_config(small_config)
+    path = tmp_path / "params.yaml"
+    write_params(doc, path)
+    seen: list[object] = []
+    stop = threading.Event()
+
+    def read() -> None:
+        while not stop.is_set():
+            seen.append(type(yaml.safe_load(path.read_text())))
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    try:
+        for k in range(200):
+            write_params(derive_params(doc, "nr", bag_dir=tmp_path / "bag", gate=[f"/joint_states:{k}"]), path)
+    finally:
+        stop.set()
+        reader.join()
+    assert seen and set(seen) == {dict}
+    assert not list(tmp_path.glob("*.tmp"))
 
 
 def test_derived_params_change_only_run_keys(small_config: Path, tmp_path: Path) -> None:

@@ -186,15 +186,21 @@ def derive_params(doc: dict[str, Any], mode: str, *, bag_dir: Path, duration_s: 
 
 
 def write_params(doc: dict[str, Any], path: Path) -> None:
-    """Write a parameter file (no YAML anchors, keys in their original order)."""
+    """Write a parameter file (no YAML anchors, keys in their original order), replacing it whole.
+
+    The launcher rewrites the file (the simulator's start gate) while the other nodes of the run may
+    still be reading it: a reader sees the old file or the new one, never a part.
+    """
 
     class _NoAliases(yaml.SafeDumper):
         def ignore_aliases(self, data: Any) -> bool:
             return True
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("# Written by gpc_experiment: the parameters this run's nodes started with.\n"
-                    + yaml.dump(doc, Dumper=_NoAliases, sort_keys=False, default_flow_style=None))
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("# Written by gpc_experiment: the parameters this run's nodes started with.\n"
+                   + yaml.dump(doc, Dumper=_NoAliases, sort_keys=False, default_flow_style=None))
+    os.replace(tmp, path)
 
 
 def _lookup(doc: dict[str, Any], fqn: str, name: str) -> Any:
