@@ -40,6 +40,18 @@ def test_results_cli_writes_the_file_and_refuses_a_bad_report(report_json: Path,
     assert main([str(bad), "-o", str(out)]) == 2
 
 
+def test_results_check_passes_a_current_file_and_fails_a_stale_one(report_json: Path, tmp_path: Path) -> None:
+    out = tmp_path / "results.md"
+    assert main([str(report_json), "-o", str(out), "--check"]) == 1, "a missing file is not current"
+    assert not out.exists(), "--check writes nothing"
+    assert main([str(report_json), "-o", str(out)]) == 0
+    assert main([str(report_json), "-o", str(out), "--check"]) == 0
+    out.write_text(out.read_text().replace("valid", "VALID", 1))
+    stale = out.read_text()
+    assert main([str(report_json), "-o", str(out), "--check"]) == 1
+    assert out.read_text() == stale, "--check leaves a stale file as it is"
+
+
 def test_shipped_results_are_the_shipped_report_and_the_readme_quotes_them() -> None:
     docs = Path(__file__).resolve().parents[1] / "docs"
     report = json.loads((docs / "results.json").read_text())

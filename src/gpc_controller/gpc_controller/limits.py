@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import Mapping, Protocol, Sequence, Union
 
 from gpc_controller.errors import EffortLimitError
+from gpc_msgs_py.contract import CONTROLLER_NAMESPACE
 
 __all__ = ["EffortLimitError", "RobotLimits", "actuator_limits", "check_effort_limits", "load_robot_limits"]
 
@@ -70,7 +71,7 @@ def check_effort_limits(u_min: float, u_max: float, joint: str, robot: RobotLimi
         robot does not have.
     """
     limits = actuator_limits(robot)
-    who = node or f"/gpc/{joint}"
+    who = node or f"{CONTROLLER_NAMESPACE}/{joint}"
     if joint not in limits:
         raise EffortLimitError(f"{who}: joint {joint!r} is not a joint of the robot (joints: {list(limits)})")
     lim = limits[joint]
