@@ -31,7 +31,9 @@ from gpc_bringup.supervise import (
     StopFlag,
     add_arguments,
     check_arguments,
+    note_death,
 )
+from gpc_bringup.supervisor import ManagedProcess
 from gpc_msgs_py.contract import (
     CONTROLLER_NAMESPACE,
     DIAGNOSTICS_TOPIC,
@@ -265,6 +267,13 @@ def test_the_next_mode_waits_for_the_ghost_of_a_stopped_node() -> None:
     watch = watch_on(LeavingGraphMonitor("/gpc/joint1", DISCOVERY_S + 1.0), {"/gpc/joint1": time.monotonic() + 30.0})
     watch.before_start(vanish_s=0.2)
     assert watch.ctx.ghosts == {}
+
+
+def test_a_stopped_composed_process_leaves_ghosts_of_every_node_it_ran() -> None:
+    watch = watch_on(LeavingGraphMonitor("/gpc/joint1", 0.0), {})
+    composed = ManagedProcess("composed", ["true"], Path("composed.log"), fqn="composed", hosts=("/puma_sim", "/gpc/joint1"))
+    note_death(watch.ctx, composed)
+    assert set(watch.ctx.ghosts) == {"/puma_sim", "/gpc/joint1"}
 
 
 @pytest.mark.parametrize("ghosts", [{}, {"/gpc/joint1": 0.0}], ids=["not the launcher's", "tolerance over"])

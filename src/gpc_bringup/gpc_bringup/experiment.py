@@ -106,7 +106,7 @@ from gpc_bringup.supervise import (
     summary, supervise,
 )
 from gpc_bringup import supervise as _supervision
-from gpc_bringup.topology import NODE_EXECUTABLES
+from gpc_bringup.topology import NODE_EXECUTABLES, STACK_NODES
 
 EXIT_USAGE = EXIT_CONFIG_ERROR
 MODES: tuple[str, ...] = ("nr", "rls")
@@ -286,7 +286,8 @@ def run_one(ctx: RunContext, mode: str) -> RunResult:
                    str(ctx.start_timeout_s)]
             if topics:
                 cmd += ["--topics", *topics]
-            sim_proc = ManagedProcess("composed", cmd, log_dir / "composed.log", fqn="composed")
+            sim_proc = ManagedProcess("composed", cmd, log_dir / "composed.log", fqn="composed",
+                                      hosts=tuple(n for n in STACK_NODES if n != RECORDER_NODE))
             # The recorder is its own process, as ros2 bag record is: the other core writes the bag.
             recorder = _node_process(RECORDER_NODE, params, log_dir)
             others: list[ManagedProcess] = [recorder]

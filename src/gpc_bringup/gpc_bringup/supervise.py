@@ -248,8 +248,10 @@ def note_death(ctx: RunContext, p: ManagedProcess) -> None:
     Called for every node the launcher stopped or saw die: a SIGKILLed participant stays discovered
     until its lease runs out, and a clean exit's goodbye can be lost on a loaded machine.
     """
-    if p.fqn:
-        ctx.ghosts[p.fqn] = time.monotonic() + GHOST_TOLERANCE_S
+    until = time.monotonic() + GHOST_TOLERANCE_S
+    for name in (p.fqn, *p.hosts):
+        if name.startswith("/"):
+            ctx.ghosts[name] = until
 
 
 def supervise(ctx: RunContext, mode: str, sim: ManagedProcess, others: Sequence[ManagedProcess],

@@ -129,6 +129,8 @@ class ManagedProcess:
         File receiving the process's stdout and stderr.
     fqn : str
         Fully qualified node name it runs (``/gpc/joint1``), for messages.
+    hosts : tuple of str
+        The nodes a process of several runs (the composed layout's), fully qualified.
     respawns : int
         Times :meth:`respawn` started it again.
     """
@@ -137,6 +139,7 @@ class ManagedProcess:
     argv: list[str]
     log_path: Path
     fqn: str = ""
+    hosts: tuple[str, ...] = ()
     proc: subprocess.Popen[bytes] | None = None
     started_at: float = 0.0
     ended_at: float | None = None
