@@ -34,7 +34,9 @@ from gpc_bringup.offline import load_experiment, run_offline
 from gpc_bringup.supervisor import reserve_domain
 from gpc_msgs_py.contract import JOINT_NAMES
 
-pytestmark = pytest.mark.ros
+# A rogue floods as fast as it can: what the receivers drain depends on the CPU they get, so the test runs
+# alone (scripts/test), not beside another live stack on the suite's other worker.
+pytestmark = [pytest.mark.ros, pytest.mark.exclusive]
 
 DURATION_S = 1.0
 DT_S = 0.001
