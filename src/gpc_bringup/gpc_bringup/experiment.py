@@ -92,7 +92,7 @@ from gpc_bringup.composed import (
 )
 from gpc_bringup.config_check import check_duration, check_stack_config, check_sweep
 from gpc_bringup.errors import ExperimentConfigError
-from gpc_bringup.outdir import OutputLock, prepare_out
+from gpc_bringup.outdir import OutputLock, prepare_out, replace_text
 from gpc_bringup.supervisor import ManagedProcess, reserve_domain, stop_all
 from gpc_bringup.user_paths import check_output_dir, read_input_file
 from gpc_msgs_py.contract import (
@@ -197,10 +197,8 @@ def write_params(doc: dict[str, Any], path: Path) -> None:
             return True
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("# Written by gpc_experiment: the parameters this run's nodes started with.\n"
-                   + yaml.dump(doc, Dumper=_NoAliases, sort_keys=False, default_flow_style=None))
-    os.replace(tmp, path)
+    replace_text(path, "# Written by gpc_experiment: the parameters this run's nodes started with.\n"
+                 + yaml.dump(doc, Dumper=_NoAliases, sort_keys=False, default_flow_style=None))
 
 
 def _lookup(doc: dict[str, Any], fqn: str, name: str) -> Any:
@@ -385,11 +383,8 @@ def _stop(ctx: RunContext, groups: Sequence[Sequence[ManagedProcess]]) -> None:
 
 
 def _write_pids(run_dir: Path, procs: Sequence[ManagedProcess]) -> None:
-    # Replaced whole, so that a reader never sees it half written.
-    tmp = run_dir / "processes.json.tmp"
-    tmp.write_text(json.dumps({p.fqn or p.name: {"pid": p.pid, "argv": p.argv, "log": str(p.log_path),
-                                                 "respawns": p.respawns} for p in procs}, indent=2) + "\n")
-    os.replace(tmp, run_dir / "processes.json")
+    replace_text(run_dir / "processes.json", json.dumps({p.fqn or p.name: {"pid": p.pid, "argv": p.argv, "log": str(p.log_path),
+                                                                        "respawns": p.respawns} for p in procs}, indent=2) + "\n")
 
 # --------------------------------------------------------------------------------------------
 # command line

@@ -151,6 +151,18 @@ def prepare_out(out: Path, modes: Sequence[str], names: Sequence[str] = OUTPUT_F
     return dest
 
 
+def replace_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file beside it and ``os.replace``: a reader of
+    ``path`` (a node reading its parameter file, a resumed sweep) sees the old file or the new one,
+    never a part."""
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
 def write_or_check(prog: str, output: Path, text: str, *, check: bool, regenerate: str) -> int:
     """Write the generated document ``text`` to ``output``, or with ``check`` compare it with the file.
 

@@ -63,7 +63,7 @@ import yaml
 
 from gpc_bringup.errors import OutputLockedError
 from gpc_bringup.offline import OfflineError, load_experiment, run_offline
-from gpc_bringup.outdir import OutputLock, prepare_out
+from gpc_bringup.outdir import OutputLock, prepare_out, replace_text
 from gpc_msgs_py.contract import (
     CONTROLLER_NAMESPACE,
     EXIT_CONFIG_ERROR,
@@ -645,15 +645,6 @@ def make_engine(workers: int | None, scheduler: str | None) -> SerialEngine | Lo
 # results on disk
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", newline="") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
 def _csv_text(columns: Sequence[str], rows: Sequence[Mapping[str, Any]]) -> str:
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
@@ -683,7 +674,7 @@ class ResultsFile:
     def start(self, kept: Mapping[int, Mapping[str, Any]]) -> None:
         """Write the header and the ``kept`` rows (a clean file even if the last one was cut), then append."""
         self.rows = {i: dict(r) for i, r in kept.items()}
-        _write_atomic(self.path, _csv_text(self.columns, [self.rows[i] for i in sorted(self.rows)]))
+        replace_text(self.path, _csv_text(self.columns, [self.rows[i] for i in sorted(self.rows)]))
         self._fh = self.path.open("a", newline="")
         self._writer = csv.DictWriter(self._fh, fieldnames=self.columns, lineterminator="\n")
 
@@ -701,7 +692,7 @@ class ResultsFile:
             self._fh.close()
             self._fh = None
         if sort:
-            _write_atomic(self.path, _csv_text(self.columns, [self.rows[i] for i in sorted(self.rows)]))
+            replace_text(self.path, _csv_text(self.columns, [self.rows[i] for i in sorted(self.rows)]))
 
 
 OUTPUT_NAMES: tuple[str, ...] = ("sweep.csv", "sweep.json", "sweep.md", "figures")
@@ -904,7 +895,7 @@ def run_sweep(config: Sequence[str | Path] | str | Path, sweep_file: str | Path,
         if resume and progress:
             print(f"resuming {csv_path}: {len(kept)} of {len(spec.tasks)} points done, {len(todo)} to run",
                   file=sys.stderr)
-        _write_atomic(out / "sweep.json", json.dumps(_manifest(spec, config_paths, engine.label), indent=2) + "\n")
+        replace_text(out / "sweep.json", json.dumps(_manifest(spec, config_paths, engine.label), indent=2) + "\n")
         results = ResultsFile(csv_path, spec.columns)
         results.start(kept)
 
