@@ -277,6 +277,9 @@ def test_dead_trajectory_publisher_does_not_stop_tracking(start_node, observer: 
     print(f"MEASURED dead trajectory publisher {mode}: max tracking error {err:.2e} rad")
 
 
+# The reset lands at a wall-clock moment of the lockstep run: beside another live stack the N-R
+# recovery once reached 1.7e-2 rad (bound 1.5e-2, 1.5e-3 at most alone), so it runs alone.
+@pytest.mark.exclusive
 @pytest.mark.parametrize("mode", ["nr", "rls"])
 @pytest.mark.parametrize("how", ["kill_and_start", "reset_service"])
 def test_simulator_restart_reinitialises_controllers(start_node, observer: Observer, tmp_path: Path, mode: str, how: str) -> None:

@@ -189,6 +189,9 @@ def stray_controller(start_node: Callable[..., NodeProcess], name: str, joint: s
     return start_node(argv, name=f"stray_{name}")
 
 
+# The stray must be discovered within the launcher's DISCOVERY_S (2 s): beside another live stack it
+# once took longer, and the run was stopped as invalid only after its own nodes had started.
+@pytest.mark.exclusive
 def test_stray_controller_before_the_start_is_an_intruder(exe: Path, tmp_path: Path, ros_domain: int,
                                                           start_node: Callable[..., NodeProcess]) -> None:
     stray = stray_controller(start_node, "joint3", "joint3")
