@@ -582,7 +582,14 @@ def run_live(args: argparse.Namespace, config_path: Sequence[Path], doc: dict[st
         results: list[RunResult] = []
         invalid: tuple[str, str] | None = None
         try:
-            for mode in modes:
+            for i, mode in enumerate(modes):
+                if i:
+                    # A new participant for each mode. A long-lived one can keep an exited node in its
+                    # graph cache (ros2/ros2#514), which the next mode would take for an intruder; a new
+                    # one discovers only live participants.
+                    ctx.monitor.close()
+                    ctx.monitor = ProgressMonitor(domain, None)
+                    stack.callback(ctx.monitor.close)
                 results.append(run_one(ctx, mode))
         except RunFailed as exc:
             print(f"gpc_experiment: run failed: {exc}", file=sys.stderr, flush=True)

@@ -309,7 +309,9 @@ class ProgressMonitor:
             self.spin(0.05)
 
     def close(self) -> None:
-        """Destroy the node and shut its context down."""
+        """Destroy the node and shut its context down (again: nothing)."""
+        if not self.context.ok():
+            return
         self.executor.remove_node(self.node)
         self.node.destroy_node()
         self.context.try_shutdown()

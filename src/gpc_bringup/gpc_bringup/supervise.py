@@ -259,7 +259,8 @@ def supervise(ctx: RunContext, mode: str, sim: ManagedProcess, others: Sequence[
               on_respawn: Callable[[ManagedProcess], None] | None = None) -> dict[str, str]:
     """Watch a stepping run until the simulator exits; return the simulator's final status.
 
-    ``on_respawn`` is called with each process just respawned (the launcher rewrites its pid list).
+    ``on_respawn`` is called with each process just respawned, before the ``respawned`` line is
+    printed (the launcher rewrites its pid list).
 
     Raises :class:`RunFailed`, :class:`RunInvalid` or :class:`Interrupted` (the caller stops the
     nodes); see the module docstring for what leads to which.
@@ -292,11 +293,11 @@ def supervise(ctx: RunContext, mode: str, sim: ManagedProcess, others: Sequence[
             if now >= when:
                 del pending[fqn]
                 p.respawn(env, f"respawned by gpc_experiment ({p.respawns + 1} of {ctx.respawn_max})")
+                if on_respawn is not None:  # before the line: whoever reads it finds the new pid listed
+                    on_respawn(p)
                 ctx.monitor.end_line()
                 print(f"[{mode}] respawned {fqn} (pid {p.pid}, {p.respawns} of {ctx.respawn_max})",
                       file=sys.stderr, flush=True)
-                if on_respawn is not None:
-                    on_respawn(p)
         watch.poll()
         prog = monitor.progress
         for joint, seconds in uncontrolled_s(prog.values).items():
