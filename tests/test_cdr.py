@@ -45,6 +45,12 @@ def test_bytes_equal_rosbags_and_decode_in_rclpy(seed: int) -> None:
         np.testing.assert_array_equal(np.asarray(got, dtype=float), want)
 
 
+@pytest.mark.parametrize("stamp_ns", [-1, -(2**31) * 1_000_000_000, (2**31) * 1_000_000_000 - 1])
+def test_stamps_across_the_int32_seconds_range(stamp_ns: int) -> None:
+    msg = deserialize_message(JointStateCdr(["a"]).encode(stamp_ns, [1.0]), JointState)
+    assert msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec == stamp_ns
+
+
 def test_special_values_and_lists_are_carried_exactly() -> None:
     values = [0.0, -0.0, np.inf, -np.inf, 5e-324, np.nan]
     data = JointStateCdr(["a", "b"]).encode(0, values, [1.0, 2.0])
@@ -54,7 +60,8 @@ def test_special_values_and_lists_are_carried_exactly() -> None:
 
 
 @pytest.mark.parametrize(("names", "stamp_ns", "position", "match"), [
-    (["a"], -1, [0.0], r"stamp -1 ns is outside builtin_interfaces/Time's 0\.\.2147483647 s"),
+    (["a"], -(2**31) * 1_000_000_000 - 1, [0.0],
+     r"stamp -2147483648000000001 ns is outside builtin_interfaces/Time's int32 seconds -2147483648\.\.2147483647 s"),
     (["a"], 2**31 * 1_000_000_000, [0.0], "stamp 2147483648000000000 ns is outside"),
     (["a"], 0, [[0.0, 1.0]], "JointState sequences must hold numbers"),
     (["a"], 0, ["0.5"], "JointState sequences must hold numbers"),

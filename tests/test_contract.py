@@ -55,11 +55,16 @@ def test_joint_state_round_trip() -> None:
         (dict(names=["joint1"], position=[0.0], velocity=[math.inf]), r"velocity\[0\]=inf", "non_finite"),
         (dict(names=["joint1"], velocity=[0.0]), "position is empty but required", "length_mismatch"),
         (dict(names=[f"j{i}" for i in range(MAX_JOINTS_PER_MESSAGE + 1)]), "more than the limit", "malformed"),
+        (dict(names=["joint1"], position=[0.0], nanosec=1_000_000_000), "stamp nanosec=1000000000 must be < 1000000000",
+         "malformed"),
     ],
 )
 def test_joint_state_rejects(kwargs: dict, match: str, kind: str) -> None:
     names = kwargs.pop("names")
+    nanosec = kwargs.pop("nanosec", None)
     msg = make_joint_state(names, 0, **kwargs)
+    if nanosec is not None:
+        msg.header.stamp.nanosec = nanosec
     known = None if "more than" in match else JOINT_NAMES
     with pytest.raises(MessageError, match=match) as info:
         parse_joint_state(msg, known_joints=known, require=("position",))

@@ -24,7 +24,7 @@ CDR_LE_HEADER = b"\x00\x01\x00\x00"
 
 _U32 = struct.Struct("<I")
 _STAMP = struct.Struct("<iI")
-_INT32_MAX = 2**31 - 1
+_INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
 
 
 def _pad(offset: int, align: int) -> bytes:
@@ -90,12 +90,13 @@ class JointStateCdr:
         Raises
         ------
         MessageError
-            If ``stamp_ns`` is negative or beyond the int32 seconds of ``builtin_interfaces/Time``, or
+            If ``stamp_ns`` is beyond the int32 seconds of ``builtin_interfaces/Time``, or
             a sequence holds something other than numbers.
         """
         sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-        if not 0 <= sec <= _INT32_MAX:
-            raise MessageError(f"stamp {stamp_ns} ns is outside builtin_interfaces/Time's 0..{_INT32_MAX} s")
+        if not _INT32_MIN <= sec <= _INT32_MAX:
+            raise MessageError(f"stamp {stamp_ns} ns is outside builtin_interfaces/Time's int32 seconds "
+                               f"{_INT32_MIN}..{_INT32_MAX} s")
         counts = (len(position), len(velocity), len(effort))
         layout = self._layouts.get(counts) or self._layout(counts)
         try:

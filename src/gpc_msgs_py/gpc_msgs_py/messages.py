@@ -123,9 +123,11 @@ def parse_joint_state(
     Raises
     ------
     MessageError
-        Empty or oversized ``name``, duplicate or unknown names, a length mismatch, or a
-        non-finite value.
+        Empty or oversized ``name``, duplicate or unknown names, a length mismatch, a
+        non-finite value, or a stamp whose ``nanosec`` is not in [0, 1e9) (builtin_interfaces/Time).
     """
+    if msg.header.stamp.nanosec >= 1_000_000_000:
+        raise MessageError(f"stamp nanosec={msg.header.stamp.nanosec} must be < 1000000000")
     names = tuple(msg.name)
     n = len(names)
     if n == 0:
