@@ -13,6 +13,7 @@ import math
 import subprocess
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -41,8 +42,15 @@ def bad_states() -> list:
         make_joint_state(six, t, position=[0.0, math.nan, 0, 0, 0, 0]),                  # NaN
         make_joint_state(six, t, position=[0.0, 0, math.inf, 0, 0, 0]),                  # inf
         make_joint_state([], t),                                                         # empty
-        make_joint_state([f"j{i}" for i in range(HUGE)], t, position=np.zeros(HUGE)),    # huge
+        bad_nanosec(make_joint_state(six, t, position=[0.0] * 6)),                       # nanosec >= 1e9
+        make_joint_state([f"j{i}" for i in range(HUGE)], t, position=np.zeros(HUGE)),    # huge (last: sent 1/s)
     ]
+
+
+def bad_nanosec(msg: Any) -> Any:
+    """``msg`` with a stamp ``nanosec`` of 1e9, outside builtin_interfaces/Time's [0, 1e9)."""
+    msg.header.stamp.nanosec = 1_000_000_000
+    return msg
 
 
 def bad_commands() -> list:
