@@ -16,11 +16,13 @@ joint with a negative stamp), so that only the *load* can change the result. The
 - leave a bag that ``rosbags`` reads, with the right counts on the topics not flooded, and the
   flood visibly received (the receivers' rejection counters in the recorded ``/diagnostics``). On the
   flooded topic itself the recorder is one more overrun KEEP_LAST reader: under the state flood it
-  may lose up to :data:`RECORDER_LOSS_MAX_FRACTION` of the real states (printed); under the effort
+  may lose up to :data:`RECORDER_LOSS_MAX_FRACTION` of the real states (printed), and a run whose bag
+  lost one is invalid with that one reason (exit 3: the bag is not the whole run); under the effort
   flood every state must be in the bag.
 """
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -32,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from bench_flood import run_stack
 from gpc_bringup.offline import load_experiment, run_offline
 from gpc_bringup.supervisor import reserve_domain
-from gpc_msgs_py.contract import JOINT_NAMES
+from gpc_msgs_py.contract import EXIT_RUN_INVALID, JOINT_NAMES
 
 # A rogue floods as fast as it can: what the receivers drain depends on the CPU they get, so the test runs
 # alone (scripts/test), not beside another live stack on the suite's other worker.
@@ -104,7 +106,17 @@ def test_flood_does_not_stall_or_corrupt_lockstep(topic: str, domain: int, tmp_p
     run = run_stack(tmp_path / "exp", domain, mode="nr", duration_s=DURATION_S, flood_topic=topic,
                     max_count=MAX_ROGUE_MESSAGES, max_seconds=MAX_ROGUE_SECONDS)
     text = run.log_text
-    assert run.returncode == 0, text[-4000:]
+    # The launcher's INVALID lines (report.verdict_lines), not those --allow-short permits.
+    invalid = text.partition("INVALID: the results below do not meet the run's contract:")[2]
+    reasons = re.findall(r"^  - nr: (.*)$", invalid.partition("permitted by --allow-short:")[0], flags=re.MULTILINE)
+    if topic == "/joint_states" and run.returncode == EXIT_RUN_INVALID:
+        # A real state evicted with the rogue ones from the recorder's queue: the bag is not the whole
+        # run, and the run says so (validity.missing_states); nothing else may be wrong with it.
+        assert len(reasons) == 1 and re.match(
+            r"^\d+ of its \d+ states .* are missing from /joint_states: the recorder did not take them$", reasons[0]), \
+            text[-4000:]
+    else:
+        assert run.returncode == 0 and not reasons, text[-4000:]
     rogue = run.rogue
     assert rogue is not None and "published" in rogue, rogue
     assert rogue["published"] >= MIN_REJECTED, rogue
@@ -128,6 +140,7 @@ def test_flood_does_not_stall_or_corrupt_lockstep(topic: str, domain: int, tmp_p
     else:
         assert missing == 0, (len(stamps), republished)
     unique, first = np.unique(stamps, return_index=True)
+    assert (run.returncode == 0) is (len(unique) == N_STEPS + 1), (run.returncode, len(unique))
     assert np.all(unique % dt_ns == 0) and unique[0] >= 0 and unique[-1] <= N_STEPS * dt_ns, unique
     assert len(unique) >= N_STEPS + 1 - missing, (len(unique), missing)
     assert np.all(np.diff(stamps) >= 0), "simulator states out of order in the bag"

@@ -90,9 +90,16 @@ def base() -> RunData:
      r"^joint3: 5 torque commands beyond the actuator limit 89\.4 N m were saturated$"),
     (dict(commands_beyond_limit=[0, 0, 0, 0, 2, 0]),
      r"^joint5: 2 torque commands beyond the actuator limit 20\.1 N m were saturated$"),
+    ("drop states 5, 6 and 90", r"^3 of its 400 states \(t = 0\.000 to 1\.995 s every 0\.005 s\) are missing from "
+                                r"/joint_states: the recorder did not take them$"),
 ])
-def test_each_rule_makes_a_run_invalid_with_its_reason(base: RunData, change: dict, reason: str) -> None:
-    run = dataclasses.replace(base, **change)
+def test_each_rule_makes_a_run_invalid_with_its_reason(base: RunData, change: dict | str, reason: str) -> None:
+    if isinstance(change, str):  # states lost between the simulator and the bag: every per-state row
+        n = len(base.t_s)
+        run = dataclasses.replace(base, **{f.name: np.delete(v, [5, 6, 90], axis=0) for f in dataclasses.fields(base)
+                                           if isinstance(v := getattr(base, f.name), np.ndarray) and v.shape[:1] == (n,)})
+    else:
+        run = dataclasses.replace(base, **change)
     v = judge_run(run)
     assert not v.valid and len(v.invalid_reasons) == 1
     assert __import__("re").match(reason, v.invalid_reasons[0]), v.invalid_reasons

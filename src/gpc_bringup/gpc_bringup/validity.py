@@ -6,6 +6,8 @@ A run is **invalid** when any of these holds (each gives one reason, in words an
   last knot, so its "final" errors are taken mid-move (permitted with ``--allow-short``, which
   permits nothing else);
 - its bag was recovered by ``bag_reindex`` (the recorder did not close it: data may be missing);
+- states are missing: the stamps on ``/joint_states`` do not cover every step ``k dt`` from the first
+  to the last (the recorder did not take them, e.g. when it fell behind a faster loop);
 - the simulator's last ``/diagnostics`` in the bag say ``valid = 0`` (its reasons are quoted:
   deadline misses beyond its threshold, a joint without control too long, …);
 - the simulator's safety layer stopped the arm;
@@ -20,8 +22,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
+import numpy as np
+
 from gpc_bringup.rundata import RunData
-from gpc_msgs_py.contract import SimDiag
+from gpc_msgs_py.contract import JOINT_STATES_TOPIC, SimDiag
 
 SHORT_RUN_REASON = "ended before the motion ended"
 """The start of the one reason ``--allow-short`` permits."""
@@ -78,6 +82,15 @@ def realtime_summary(run: RunData) -> dict[str, Any]:
     }
 
 
+def missing_states(run: RunData) -> tuple[int, int]:
+    """``(missing, expected)``: states ``k dt`` from the first state's time to the last's, absent from ``run``."""
+    steps = np.unique(np.rint(np.asarray(run.t_s, dtype=float) / run.dt_s).astype(np.int64))
+    if steps.size == 0:
+        return 0, 0
+    expected = int(steps[-1] - steps[0]) + 1
+    return expected - steps.size, expected
+
+
 def judge_run(run: RunData, *, allow_short: bool = False) -> Verdict:
     """The :class:`Verdict` on ``run`` by the rules of this module."""
     reasons: list[str] = []
@@ -89,6 +102,11 @@ def judge_run(run: RunData, *, allow_short: bool = False) -> Verdict:
         (allowed if allow_short else reasons).append(short)
     if run.bag_recovered:
         reasons.append(f"its bag was recovered, not closed by the recorder ({run.bag_recovered}); data may be missing")
+    missing, expected = missing_states(run)
+    if missing > 0:
+        reasons.append(f"{missing} of its {expected} states (t = {float(np.min(run.t_s)):.3f} to {float(np.max(run.t_s)):.3f} s "
+                       f"every {run.dt_s:g} s) are missing "
+                       f"from {JOINT_STATES_TOPIC}: the recorder did not take them")
     rt = realtime_summary(run)
     sim_reasons = rt["sim_invalid_reasons"] or ""
     if rt["sim_valid"] is False:
