@@ -17,6 +17,11 @@ Thin node over :class:`gpc_msgs_py.bag.BagWriter`:
   That costs about four times the CPU per message, and in the 9-process experiment on 2 cores the
   recorder then fell behind and lost 56 % of ``/effort_commands``; so the default is ``false``:
   the EventsExecutor, nothing lost (60,006 of 60,006), and ``publish_time = log_time``;
+- progress: every :data:`~gpc_msgs_py.contract.RECORDER_PROGRESS_EVERY` ``/joint_states`` messages taken,
+  the stamp of the last one on :data:`~gpc_msgs_py.contract.RECORDER_PROGRESS_TOPIC`
+  (builtin_interfaces/Time, read from the CDR header without deserialising); a lockstep simulator
+  holds its loop while it is more than ``recorder_lag_limit`` states ahead (:mod:`puma_sim.recorder_pacing`),
+  so that a starved recorder paces the run instead of losing states;
 - ready signal: the number of subscribed topics in ``/diagnostics`` at 1 Hz (``topics_subscribed``,
   ``missing_expected``) and a log line ``recording N topics`` whenever the set changes;
 - chunks go to disk as they fill and at least every :data:`FLUSH_PERIOD_S`; ``/diagnostics`` reports
@@ -34,10 +39,12 @@ Parameters: :data:`gpc_bringup.recorder_parameters.PARAMETERS`.
 from __future__ import annotations
 
 import importlib
+import struct
 import sys
 import time
 from typing import Any, Callable
 
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -49,13 +56,23 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from gpc_bringup.recorder_parameters import COMPRESSIONS, PARAMETERS
 from gpc_msgs_py.bag import BagError, BagWriteError, BagWriter
 from gpc_msgs_py.bag.qos import qos_to_dict
-from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC, EXIT_RUN_FAILED
+from gpc_msgs_py.contract import (
+    DIAGNOSTICS_TOPIC, EXIT_RUN_FAILED, JOINT_STATES_TOPIC, RECORDER_PROGRESS_EVERY, RECORDER_PROGRESS_TOPIC,
+)
 from gpc_msgs_py.node_runtime import ConfigError, check_overrides, declare_parameters, run_node
 from gpc_msgs_py.qos import STATUS_QOS
 
 SUBSCRIPTION_DEPTH = 5000
 FLUSH_PERIOD_S = 1.0
 DIAGNOSTICS_PERIOD_S = 1.0
+_CDR_STAMP = {0: struct.Struct(">iI"), 1: struct.Struct("<iI")}
+"""A message's leading ``header.stamp`` (sec, nanosec) after the 4-byte CDR encapsulation, by endianness."""
+
+
+def cdr_header_stamp_ns(data: bytes) -> int:
+    """The ``header.stamp`` of a serialised message that starts with a ``std_msgs/Header``, ns."""
+    sec, nanosec = _CDR_STAMP[data[1] & 1].unpack_from(data, 4)
+    return sec * 1_000_000_000 + nanosec
 
 
 def adapted_qos(publisher_profiles: list[Any]) -> QoSProfile:
@@ -122,6 +139,9 @@ class McapRecorderNode(Node):
         """Messages taken after :attr:`write_error` and not written."""
 
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS)
+        self._progress_pub = self.create_publisher(Time, RECORDER_PROGRESS_TOPIC, STATUS_QOS)
+        self._progress_msg = Time()
+        self._states_taken = 0
         self.add_on_set_parameters_callback(self._validate_params)
         self.add_post_set_parameters_callback(self._apply_params)
         # Steady-clock timers: under use_sim_time the simulator waits for our subscriptions before
@@ -167,6 +187,35 @@ class McapRecorderNode(Node):
 
     # -- recording --------------------------------------------------------------------------------
     def _callback(self, topic: str) -> Callable[..., None]:
+        record = self._record_callback(topic)
+        if topic != JOINT_STATES_TOPIC:
+            return record
+        taken = self._state_taken
+        if self._source_timestamps:
+            def on_state_info(data: bytes, info: Any) -> None:
+                record(data, info)
+                taken(data)
+            return on_state_info
+
+        def on_state(data: bytes) -> None:
+            record(data)
+            taken(data)
+        return on_state
+
+    def _state_taken(self, data: bytes) -> None:
+        """Count a ``/joint_states`` message taken; every RECORDER_PROGRESS_EVERY-th, publish its stamp."""
+        self._states_taken += 1
+        if self._states_taken % RECORDER_PROGRESS_EVERY:
+            return
+        try:
+            t_ns = cdr_header_stamp_ns(data)
+        except (struct.error, IndexError):
+            return  # not a JointState; the bag has it as it came
+        msg = self._progress_msg
+        msg.sec, msg.nanosec = divmod(t_ns, 1_000_000_000)
+        self._progress_pub.publish(msg)
+
+    def _record_callback(self, topic: str) -> Callable[..., None]:
         write = self._writer.write
         failed = self._on_write_error
         if self._source_timestamps:

@@ -19,6 +19,7 @@ topic                        type                               QoS             
 ``/diagnostics``             diagnostic_msgs/msg/DiagnosticArray ``STATUS_QOS``      every node
 ``/robot_description``       std_msgs/msg/String                ``LATCHED_QOS``      puma_sim (only)
 ``/tf``                      tf2_msgs/msg/TFMessage             reliable, depth 100  robot_state_publisher
+``/mcap_recorder/progress``  builtin_interfaces/msg/Time        ``STATUS_QOS``       mcap_recorder
 ===========================  =================================  ===================  ==================
 """
 from __future__ import annotations
@@ -47,6 +48,14 @@ ROBOT_DESCRIPTION_TOPIC: Final = "/robot_description"
 """The URDF the simulator runs (std_msgs/String, latched), published by the simulator alone."""
 TF_TOPIC: Final = "/tf"
 """The arm's link transforms (tf2_msgs/TFMessage), published by robot_state_publisher."""
+RECORDER_PROGRESS_TOPIC: Final = "/mcap_recorder/progress"
+"""The stamp of the last ``/joint_states`` message the recorder took (builtin_interfaces/Time); a lockstep
+simulator does not run more than ``recorder_lag_limit`` states ahead of it (:mod:`puma_sim.recorder_pacing`)."""
+RECORDER_PROGRESS_EVERY: Final = 50
+"""The recorder reports its progress every this many ``/joint_states`` messages taken."""
+
+STREAM_DEPTH: Final = 2000
+"""History depth of the streams' QoS (:mod:`gpc_msgs_py.qos`): 2 s of 1 kHz samples (a few hundred kB per writer)."""
 
 JOINT_STATE_TYPE: Final = "sensor_msgs/msg/JointState"
 
@@ -94,6 +103,7 @@ TOPIC_TYPES: Final[Mapping[str, str]] = MappingProxyType({
     DIAGNOSTICS_TOPIC: "diagnostic_msgs/msg/DiagnosticArray",
     ROBOT_DESCRIPTION_TOPIC: "std_msgs/msg/String",
     TF_TOPIC: "tf2_msgs/msg/TFMessage",
+    RECORDER_PROGRESS_TOPIC: "builtin_interfaces/msg/Time",
 })
 """Message type (``package/msg/Name``) of every topic of the stack: the topic table above, as data."""
 

@@ -9,8 +9,7 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-STREAM_DEPTH = 2000
-"""History depth of the streams: 2 s of 1 kHz samples (a few hundred kB per writer)."""
+from gpc_msgs_py.contract import STREAM_DEPTH
 
 STATE_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,

@@ -6,7 +6,7 @@ arm's defaults from it (:data:`MODEL_PARAMETERS`).
 """
 from __future__ import annotations
 
-from gpc_msgs_py.contract import JOINT_NAMES, TABLE_II_INITIAL_RAD
+from gpc_msgs_py.contract import JOINT_NAMES, RECORDER_PROGRESS_TOPIC, STREAM_DEPTH, TABLE_II_INITIAL_RAD
 from gpc_msgs_py.params import ParamSpec, ParamTable
 
 INTEGRATORS = ("semi_implicit_euler", "rk4")
@@ -68,6 +68,11 @@ PARAMETERS = ParamTable("/puma_sim", [
     ParamSpec("clock_every", 1, "publish /clock every N states (>= 1); every node with use_sim_time receives "
               "each one, so a larger N saves CPU in lockstep", int_range=(1, 1_000_000)),
     ParamSpec("flange_pose_every", 10, "publish /flange_pose every N states (0 = never)", int_range=(0, 1_000_000)),
+    ParamSpec("recorder_lag_limit", 500,
+              f"lockstep: the most states the loop runs ahead of the recorder's progress ({RECORDER_PROGRESS_TOPIC}); "
+              f"a step is held, its commands in, while it would be further ahead, so that a starved recorder "
+              f"paces the run instead of losing states from the bag (at most half the streams' history depth "
+              f"{STREAM_DEPTH}); 0 = never wait for the recorder", int_range=(0, STREAM_DEPTH // 2)),
     ParamSpec("max_deadline_miss_ratio", 0.01,
               "realtime: the run is invalid when more than this share of its steps missed their deadline "
               "(a command set incomplete at the step's wall-clock deadline)",

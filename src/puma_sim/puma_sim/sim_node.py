@@ -26,6 +26,10 @@ inside the command callback that completes the set of answers, so the loop costs
 command. After the last of ``round(duration / dt)`` steps the final state is published, stepping stops,
 and ``done`` is set about 0.25 s later so that the last messages reach their subscribers.
 
+Lockstep is paced by the recorder too (:mod:`puma_sim.recorder_pacing`): the node subscribes to the
+recorder's ``/mcap_recorder/progress`` and holds a step, its commands in, while the state it would
+publish is more than ``recorder_lag_limit`` states ahead of the last state the recorder took.
+
 A reset (``/puma_sim/reset``) puts the arm back at ``initial_positions`` at rest; simulation time keeps
 running, the pending state is re-published with the reset content and answers must come again.
 
@@ -49,6 +53,7 @@ import time
 from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import SetParametersResult
@@ -62,8 +67,8 @@ from std_srvs.srv import Trigger
 
 from gpc_msgs_py.contract import (
     BASE_FRAME, CLOCK_TOPIC, DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, EXIT_OK, EXIT_RUN_INVALID, FLANGE_POSE_TOPIC,
-    JOINT_NAMES, JOINT_STATES_TOPIC, ROBOT_DESCRIPTION_TOPIC, SIM_RESET_SERVICE, SIM_STATUS_NAME,
-    TRUE_JOINT_STATES_TOPIC, SimDiag,
+    JOINT_NAMES, JOINT_STATES_TOPIC, RECORDER_PROGRESS_TOPIC, ROBOT_DESCRIPTION_TOPIC, SIM_RESET_SERVICE,
+    SIM_STATUS_NAME, TRUE_JOINT_STATES_TOPIC, SimDiag,
 )
 from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.messages import parse_effort_command
@@ -72,6 +77,7 @@ from gpc_msgs_py.node_runtime import (
 )
 from gpc_msgs_py.qos import CLOCK_QOS, COMMAND_QOS, LATCHED_QOS, STATE_QOS, STATUS_QOS
 from puma_sim.parameters import MODEL_PARAMETERS, PARAMETERS
+from puma_sim.recorder_pacing import RecorderPacer
 from puma_sim.run_health import RunLimits
 from puma_sim.setup_from_parameters import SimParameterError, simulator_from_parameters
 from puma_sim.stepping import SimStepper, TimeoutEvent
@@ -83,9 +89,11 @@ MAX_FREE_RUN_STEPS_PER_TICK = 200
 MAX_CATCH_UP_STEPS_PER_TICK = 200
 SATURATION_WARN_PERIOD_S = 2.0
 RESET_WAIT_S = 1.0
+"""Wall time the reset service waits for the in-loop thread to take the reset."""
 CLOSE_ACK_TIMEOUT_S = 5.0
 """How long the simulator waits at the end for its subscribers to take the last states (within the launcher's grace)."""
-"""Wall time the reset service waits for the in-loop thread to take the reset."""
+RECORDER_STALL_TIMEOUT_S = 10.0
+"""Lockstep: wall time without a progress report, while a step waits for the recorder, before the loop stops waiting for it."""
 IN_LOOP_WAIT_S = 0.0005
 """In-loop lockstep: the loop's sleep while an attached controller has not answered."""
 
@@ -129,6 +137,7 @@ class PumaSimNode(Node):
         self._last_rejections_total = 0
         self._last_saturation_warn_s = -math.inf
         self._trip_reported = False
+        self._pacer_gave_up_logged = False
 
         self._description_pub = self.create_publisher(String, ROBOT_DESCRIPTION_TOPIC, LATCHED_QOS)
         self._description_pub.publish(String(data=self.robot_description))
@@ -142,6 +151,7 @@ class PumaSimNode(Node):
             self._cmd_msg = JointState()
         else:
             self.create_subscription(JointState, EFFORT_COMMANDS_TOPIC, self._on_command, COMMAND_QOS)
+        self.create_subscription(Time, RECORDER_PROGRESS_TOPIC, self._on_recorder_progress, STATUS_QOS)
         self.create_service(Trigger, SIM_RESET_SERVICE, self._on_reset)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -198,6 +208,7 @@ class PumaSimNode(Node):
         self.flange_pose_every = int(self._p("flange_pose_every"))
         self.clock_every = int(self._p("clock_every"))
         self._tau_limits = np.asarray(self.robot.tau_max_nm, dtype=float)
+        self.pacer = RecorderPacer(int(self._p("recorder_lag_limit")), self.sim.dt_ns, RECORDER_STALL_TIMEOUT_S)
 
     @staticmethod
     def _parse_gate(value: Any) -> list[tuple[str, int]]:
@@ -230,6 +241,8 @@ class PumaSimNode(Node):
                 self.flange_pose_every = int(p.value)
             elif p.name == "clock_every":
                 self.clock_every = int(p.value)
+            elif p.name == "recorder_lag_limit":
+                self.pacer.limit_states = int(p.value)
 
     # ---------------------------------------------------------------------------------------------- publishing
     def _now_s(self) -> float:
@@ -388,7 +401,8 @@ class PumaSimNode(Node):
             self.get_logger().info(
                 f"stepping took {st.stepping_wall_s:.3f} s wall; deadline misses {st.deadline_misses}, late commands "
                 f"{st.late_commands}, overruns {st.overruns}; latency p50/p99/max {st.latency.percentile(50):.0f}/"
-                f"{st.latency.percentile(99):.0f}/{st.latency.max_us:.0f} us over {st.latency.count} states")
+                f"{st.latency.percentile(99):.0f}/{st.latency.max_us:.0f} us over {st.latency.count} states; "
+                f"{self.pacer.summary()}")
             verdict = st.verdict()
             if not verdict.valid:
                 self.get_logger().error(f"run invalid: {verdict.text()}")
@@ -412,7 +426,29 @@ class PumaSimNode(Node):
             self.rejections.reject(res.kind, res.detail)
             return
         self._report_events(res.events)
-        if st.lockstep and st.ready():
+        if st.lockstep and st.ready() and not self._held_by_recorder(now):
+            self._step_and_publish(now)
+
+    def _held_by_recorder(self, now_s: float) -> bool:
+        """Lockstep: True while the next state would be more than ``recorder_lag_limit`` states ahead of the recorder."""
+        if not self.stepper.lockstep:
+            return False
+        pacer = self.pacer
+        held = pacer.hold(self.sim.t_ns + self.sim.dt_ns, now_s)
+        if pacer.gave_up is not None and not self._pacer_gave_up_logged:
+            self._pacer_gave_up_logged = True
+            self.get_logger().error(f"at t={self.sim.t_ns * 1e-9:.3f} s: {pacer.gave_up}")
+        return held
+
+    def _on_recorder_progress(self, msg: Time) -> None:
+        t_ns = msg.sec * 1_000_000_000 + msg.nanosec
+        if t_ns > self.sim.t_ns:
+            return  # no state of this run has that stamp yet: not a report of it
+        now = self._now_s()
+        self.pacer.progress(t_ns, now)
+        st = self.stepper
+        if (not self.in_loop and st.started and st.lockstep and self._finished_at is None and st.ready()
+                and not self._held_by_recorder(now)):
             self._step_and_publish(now)
 
     def _on_watchdog(self) -> None:
@@ -430,6 +466,8 @@ class PumaSimNode(Node):
             return
         due = st.steps_due(now)
         if due or st.ready():
+            if self._held_by_recorder(now):
+                return
             for _ in range(min(due, MAX_FREE_RUN_STEPS_PER_TICK)):
                 self._step_and_publish(now)
                 if st.finished:
@@ -549,7 +587,7 @@ class PumaSimNode(Node):
                     if wait > 0.0:
                         time.sleep(wait)
                 continue
-            if st.ready():
+            if st.ready() and not self._held_by_recorder(now):
                 self._step_and_publish(now)
                 continue
             self._on_watchdog()
