@@ -157,7 +157,7 @@ def realtime_composed(exe: Path, out: Path, mode: str, duration: float, config: 
     }
 
 
-def ceiling(duration: float, status_every: int = 0) -> dict[str, Any]:
+def ceiling(duration: float, status_every: int = 1) -> dict[str, Any]:
     """The stand-in nodes (no work) in separate processes: their RTF, RSS and CPU per thread."""
     from gpc_bringup.supervisor import reserve_domain
 

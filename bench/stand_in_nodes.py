@@ -16,9 +16,9 @@ stack exchanges. One role per process, like the main job::
   one JSON line: ``{"steps", "sim_time_s", "stepping_wall_s", "rtf"}``.
 - ``controller <joint>`` (``/gpc/<joint>``): answers each state with one ``JointState`` on
   ``/effort_commands`` (stamped with the state's stamp) and one status ``JointState`` on
-  ``/gpc/<joint>/status`` (the controller's layout, 11 fields and θ̂ of 4; with ``--status-every N``
-  one status of the aggregated layout per N states); takes ``/reference_trajectory``; ``/diagnostics``
-  at 1 Hz.
+  ``/gpc/<joint>/status`` (the controller's layout with totals, θ̂ of 4; with ``--status-every N``
+  one per N states); takes ``/reference_trajectory``; ``/diagnostics`` at 1 Hz. Like the real nodes,
+  the simulator and controller stand-ins publish serialized messages (``gpc_msgs_py.cdr``).
 - ``trajectory`` (``/trajectory_publisher``): one ``JointTrajectory`` on ``/reference_trajectory``, latched.
 - ``state_publisher`` (``/robot_state_publisher``): takes ``/joint_states`` serialised and
   ``/robot_description``; sends a prebuilt ``TFMessage`` of 7 transforms on ``/tf`` every
@@ -56,7 +56,9 @@ from gpc_msgs_py.contract import (
 )
 from gpc_msgs_py.node_runtime import run_node
 from gpc_msgs_py.qos import CLOCK_QOS, COMMAND_QOS, LATCHED_QOS, STATE_QOS, STATUS_QOS
-from gpc_msgs_py.status import StatusAggregator, StatusEncoder
+from gpc_msgs_py.cdr import JointStateCdr
+from gpc_msgs_py.messages import EffortCommandCdr
+from gpc_msgs_py.status import StatusAggregator
 
 DT_NS = 1_000_000
 TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
@@ -98,7 +100,7 @@ class SimStandIn(Node):
         self.clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
         self.pose_pub = self.create_publisher(PoseStamped, FLANGE_POSE_TOPIC, STATE_QOS)
         self.create_subscription(JointState, EFFORT_COMMANDS_TOPIC, self._on_command, COMMAND_QOS)
-        self.js = JointState(name=list(JOINT_NAMES))
+        self.js = JointStateCdr(JOINT_NAMES)  # serialized directly, as puma_sim does
         self.clock = ClockMsg()
         self.pose = PoseStamped()
         self.pose.header.frame_id = "base_link"
@@ -108,12 +110,8 @@ class SimStandIn(Node):
     def _publish(self) -> None:
         k = self.k
         sec, nsec = divmod(k * DT_NS, 1_000_000_000)
-        msg = self.js
-        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
         x = 1e-6 * k
-        msg.position = [x, x, x, x, x, x]
-        msg.velocity = [x, x, x, x, x, x]
-        msg.effort = [x, x, x, x, x, x]
+        msg = self.js.encode(k * DT_NS, [x, x, x, x, x, x], [x, x, x, x, x, x], [x, x, x, x, x, x])
         if k % self.clock_every == 0 or k == self.steps:
             self.clock.clock.sec, self.clock.clock.nanosec = sec, nsec
             self.clock_pub.publish(self.clock)
@@ -180,10 +178,10 @@ class ControllerStandIn(Node):
 
     def __init__(self, joint: str, status_every: int, **kwargs: Any) -> None:
         super().__init__(joint, namespace="gpc", **kwargs)
-        self.cmd = JointState(name=[joint], effort=[0.0])
+        self.cmd = EffortCommandCdr([joint])  # serialized directly, as gpc_node does
         self.cmd_pub = self.create_publisher(JointState, EFFORT_COMMANDS_TOPIC, COMMAND_QOS)
         self.status_pub = self.create_publisher(JointState, status_topic(joint), STATUS_QOS)
-        self.encode = StatusEncoder().encode if status_every == 0 else StatusAggregator(status_every).add
+        self.encode = StatusAggregator(status_every, serialized=True).add  # as gpc_node
         self.theta = [0.1, 0.2, 0.3, 0.4]
         self.create_subscription(JointTrajectory, REFERENCE_TRAJECTORY_TOPIC, lambda _m: None, LATCHED_QOS)
         self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_state, STATE_QOS)
@@ -191,10 +189,9 @@ class ControllerStandIn(Node):
 
     def _on_state(self, msg: JointState) -> None:
         st = msg.header.stamp
-        cmd = self.cmd
-        cmd.header.stamp.sec, cmd.header.stamp.nanosec = st.sec, st.nanosec
-        self.cmd_pub.publish(cmd)
-        status = self.encode(st.sec * 1_000_000_000 + st.nanosec, "nr", 0.0, 1, True, 1.0, 0.0, 0.0, 0.0, 0.0,
+        stamp_ns = st.sec * 1_000_000_000 + st.nanosec
+        self.cmd_pub.publish(self.cmd.encode(stamp_ns, (0.0,)))
+        status = self.encode(stamp_ns, "nr", 0.0, 1, True, 1.0, 0.0, 0.0, 0.0, 0.0,
                              0.0, False, self.theta)
         if status is not None:
             self.status_pub.publish(status)
@@ -282,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=10_000)
     p.add_argument("--clock-every", type=int, default=10)
     p.add_argument("--pose-every", type=int, default=10)
-    p.add_argument("--status-every", type=int, default=0, help="0 = per-step layout (StatusEncoder)")
+    p.add_argument("--status-every", type=int, default=1, help="statuses per this many steps (the controllers' status_every)")
     a = p.parse_args(own)
     sim_time = ["-p", "use_sim_time:=true"] if a.role != "recorder" else []
     args = [sys.argv[0], "--ros-args", *sim_time, *ros_args[1:]]

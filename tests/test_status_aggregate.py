@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
 
 from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.messages import make_joint_state
@@ -49,18 +51,27 @@ def test_every_one_is_the_per_step_message_plus_its_totals() -> None:
     assert agg.flush() is None
 
 
-@pytest.mark.parametrize("every", [2, 10, 7])
-def test_every_n_aggregates_exactly(every: int) -> None:
+def decoded(msg: JointState | bytes) -> ControllerStatus:
+    return decode_status(deserialize_message(msg, JointState) if isinstance(msg, bytes) else msg)
+
+
+@pytest.mark.parametrize("serialized", [False, True], ids=["message", "serialized"])
+@pytest.mark.parametrize("every", [1, 2, 10, 7])
+def test_every_n_aggregates_exactly(every: int, serialized: bool) -> None:
     steps = random_steps(95)
-    agg = StatusAggregator(every)
+    agg = StatusAggregator(every, serialized=serialized)
     out = []
     for args in steps:
         msg = agg.add(*args)
+        assert msg is None or isinstance(msg, bytes) == serialized
         if msg is not None:
-            out.append(decode_status(msg))
+            out.append(decoded(msg))
     tail = agg.flush()
-    assert tail is not None and agg.flush() is None
-    out.append(decode_status(tail))
+    if every == 1:
+        assert tail is None
+    else:
+        assert tail is not None and agg.flush() is None
+        out.append(decoded(tail))
     assert [s.totals.steps for s in out] == [every] * (95 // every) + ([95 % every] if 95 % every else [])
     start = 0
     for st in out:

@@ -56,7 +56,7 @@ from gpc_msgs_py.contract import (
     status_topic,
 )
 from gpc_msgs_py.errors import MessageError
-from gpc_msgs_py.messages import make_effort_command, parse_joint_state
+from gpc_msgs_py.messages import EffortCommandCdr, parse_joint_state
 from gpc_msgs_py.node_runtime import ConfigError, Rejections, call_now, check_overrides, declare_parameters, run_node
 from gpc_msgs_py.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS, STATUS_QOS
 from gpc_msgs_py.status import StatusAggregator
@@ -102,14 +102,14 @@ class GPCNode(Node):
         self._rejections = Rejections(self)
         self._no_reference = "no reference trajectory received on " + REFERENCE_TRAJECTORY_TOPIC
         self._unanswered = 0
-        self._last_cmd: JointState | None = None
+        self._last_cmd: bytes | None = None
         self._last_u: float | None = None
         self._last_solve_us = 0.0
         self._last_iterations = 0
         self._names = [self._joint]
-        # Reused every step (building messages costs more than the solve); see StatusAggregator.
-        self._cmd_msg = make_effort_command(self._names, [cfg.u_init], 0)
-        self._status = StatusAggregator(int(self.get_parameter("status_every").value))
+        # Messages serialized directly, not built (building one costs more than the solve): gpc_msgs_py.cdr.
+        self._cmd_cdr = EffortCommandCdr(self._names)
+        self._status = StatusAggregator(int(self.get_parameter("status_every").value), serialized=True)
 
         self._cmd_pub = None if self.in_loop else self.create_publisher(JointState, EFFORT_COMMANDS_TOPIC, COMMAND_QOS)
         self._status_pub = self.create_publisher(JointState, status_topic(self._joint), STATUS_QOS)
@@ -162,7 +162,7 @@ class GPCNode(Node):
             self._loop.reconfigure(cand.config)
             if every is not None and every != self._status.every:
                 self._publish_pending_status()
-                self._status = StatusAggregator(int(every))
+                self._status = StatusAggregator(int(every), serialized=True)
 
         self.call_in_loop(apply)
         return SetParametersResult(successful=True)
@@ -204,9 +204,7 @@ class GPCNode(Node):
             if self._last_cmd is not None:
                 self._cmd_pub.publish(self._last_cmd)
             return
-        cmd = self._cmd_msg
-        cmd.header.stamp.sec, cmd.header.stamp.nanosec = st.sec, st.nanosec
-        cmd.effort = [u]
+        cmd = self._cmd_cdr.encode(stamp, (u,))
         self._last_cmd = cmd
         self._cmd_pub.publish(cmd)
 

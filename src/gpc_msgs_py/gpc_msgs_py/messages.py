@@ -15,6 +15,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 
+from gpc_msgs_py.cdr import JointStateCdr
 from gpc_msgs_py.errors import LengthMismatchError, MessageError, NonFiniteError, UnknownJointError
 
 MAX_JOINTS_PER_MESSAGE = 64
@@ -155,6 +156,18 @@ def make_effort_command(names: Sequence[str], effort_nm: Iterable[float], answer
     with the stamp of the state it answers; that stamp is what lets the simulator run lockstep.
     """
     return make_joint_state(names, answers_stamp_ns, effort=effort_nm)
+
+
+class EffortCommandCdr:
+    """:func:`make_effort_command` serialized (``bytes`` for ``Publisher.publish``), for fixed ``names``."""
+
+    def __init__(self, names: Sequence[str]) -> None:
+        self.names = tuple(names)
+        self._cdr = JointStateCdr(self.names)
+
+    def encode(self, answers_stamp_ns: int, effort_nm: Sequence[float]) -> bytes:
+        """The command answering the state stamped ``answers_stamp_ns``, one effort (N m) per name."""
+        return self._cdr.encode(answers_stamp_ns, (), (), effort_nm)
 
 
 def parse_effort_command(

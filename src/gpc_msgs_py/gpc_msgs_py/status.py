@@ -45,6 +45,7 @@ from typing import Any, Final, Sequence
 import numpy as np
 from sensor_msgs.msg import JointState
 
+from gpc_msgs_py.cdr import JointStateCdr
 from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.messages import make_joint_state, stamp_to_ns
 
@@ -199,13 +200,19 @@ class StatusAggregator:
     ----------
     every : int
         Steps per message, >= 1.
+    serialized : bool
+        Return the message serialized (``bytes``, for ``Publisher.publish``;
+        :class:`~gpc_msgs_py.cdr.JointStateCdr`) instead of a ``JointState``: the same message at a
+        fraction of the cost of a publish.
     """
 
-    def __init__(self, every: int = 1) -> None:
+    def __init__(self, every: int = 1, serialized: bool = False) -> None:
         if isinstance(every, bool) or not isinstance(every, int) or every < 1:
             raise MessageError(f"status every={every!r} must be an integer >= 1")
         self.every = every
+        self.serialized = serialized
         self._msg = JointState()
+        self._cdr: JointStateCdr | None = None
         self._n_theta = -1
         self._last: tuple[Any, ...] | None = None
         self._reset()
@@ -221,7 +228,7 @@ class StatusAggregator:
 
     def add(self, stamp_ns: int, mode: str, J: float, iterations: int, converged: bool, solve_time_us: float,
             u: float, du: float, reference: float, error: float, trace_P: float, fallback: bool,
-            theta: Sequence[float]) -> JointState | None:
+            theta: Sequence[float]) -> JointState | bytes | None:
         """Count one step; return the message to publish when it completes ``every`` steps."""
         code = MODE_CODES.get(mode)
         if code is None:
@@ -244,7 +251,7 @@ class StatusAggregator:
             return None
         return self._emit()
 
-    def flush(self) -> JointState | None:
+    def flush(self) -> JointState | bytes | None:
         """The message of the steps added since the last one returned, or ``None`` if there are none."""
         return self._emit() if self._steps else None
 
@@ -253,17 +260,23 @@ class StatusAggregator:
         """Steps added and not yet in a returned message."""
         return self._steps
 
-    def _emit(self) -> JointState:
+    def _emit(self) -> JointState | bytes:
         assert self._last is not None, "_emit follows an add"
         stamp_ns, code, J, it, converged, st, u, du, reference, error, trace_P, fallback, theta = self._last
-        msg = self._msg
         if len(theta) != self._n_theta:
             self._n_theta = len(theta)
-            msg.name = [*STATUS_FIELDS, *AGGREGATE_FIELDS, *(f"theta.{i}" for i in range(self._n_theta))]
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
-        msg.position = [float(code), float(J), float(it), float(converged), st, float(u), float(du), float(reference),
-                        float(error), float(trace_P), float(fallback),
-                        float(self._steps), self._st_sum, self._st_max, float(self._it_sum), float(self._it_max),
-                        float(self._not_converged), float(self._fallbacks), *theta]
+            names = [*STATUS_FIELDS, *AGGREGATE_FIELDS, *(f"theta.{i}" for i in range(self._n_theta))]
+            self._msg.name = names
+            self._cdr = JointStateCdr(names)
+        values = [float(code), float(J), float(it), float(converged), st, float(u), float(du), float(reference),
+                  float(error), float(trace_P), float(fallback),
+                  float(self._steps), self._st_sum, self._st_max, float(self._it_sum), float(self._it_max),
+                  float(self._not_converged), float(self._fallbacks), *theta]
         self._reset()
+        if self.serialized:
+            assert self._cdr is not None
+            return self._cdr.encode(stamp_ns, values)
+        msg = self._msg
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        msg.position = values
         return msg

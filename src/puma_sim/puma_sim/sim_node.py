@@ -71,7 +71,8 @@ from gpc_msgs_py.contract import (
     SIM_STATUS_NAME, TRUE_JOINT_STATES_TOPIC, SimDiag,
 )
 from gpc_msgs_py.errors import MessageError
-from gpc_msgs_py.messages import parse_effort_command
+from gpc_msgs_py.cdr import JointStateCdr
+from gpc_msgs_py.messages import EffortCommandCdr, parse_effort_command
 from gpc_msgs_py.node_runtime import (
     ConfigError, Rejections, check_overrides, declare_parameters, run_node, wait_for_acks,
 )
@@ -148,17 +149,16 @@ class PumaSimNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS)
         if self.in_loop:
             self._cmd_pub = self.create_publisher(JointState, EFFORT_COMMANDS_TOPIC, COMMAND_QOS)
-            self._cmd_msg = JointState()
+            self._cmd_cdr: dict[tuple[str, ...], EffortCommandCdr] = {}
         else:
             self.create_subscription(JointState, EFFORT_COMMANDS_TOPIC, self._on_command, COMMAND_QOS)
         self.create_subscription(Time, RECORDER_PROGRESS_TOPIC, self._on_recorder_progress, STATUS_QOS)
         self.create_service(Trigger, SIM_RESET_SERVICE, self._on_reset)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        self._js_msg = JointState()
-        self._js_msg.name = list(self.robot.joint_names)
-        self._true_msg = JointState()
-        self._true_msg.name = list(self.robot.joint_names)
+        # Serialized directly every step (building a message costs most of a publish): gpc_msgs_py.cdr.
+        self._js_names = list(self.robot.joint_names)
+        self._js_cdr = JointStateCdr(self._js_names)
         self._clock_msg = ClockMsg()
 
         self._rt_timer = None
@@ -252,27 +252,21 @@ class PumaSimNode(Node):
         sim = self.sim
         t_ns = sim.t_ns
         sec, nsec = divmod(t_ns, 1_000_000_000)
-        q, qd = sim.measured()
-        effort = sim.last_tau_applied_nm.tolist()
-        msg = self._js_msg
-        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
-        msg.position, msg.velocity, msg.effort = q.tolist(), qd.tolist(), effort
+        q_m, qd_m = sim.measured()
+        q, qd, effort = q_m.tolist(), qd_m.tolist(), sim.last_tau_applied_nm.tolist()
         if sim.step_index % self.clock_every == 0 or self.stepper.finished:
             self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = sec, nsec
             self._clock_pub.publish(self._clock_msg)
-        self._js_pub.publish(msg)
+        self._js_pub.publish(self._js_cdr.encode(t_ns, q, qd, effort))
         if self._true_pub is not None:
-            tm = self._true_msg
-            tm.header.stamp.sec, tm.header.stamp.nanosec = sec, nsec
-            tm.position, tm.velocity, tm.effort = sim.q_rad.tolist(), sim.qd_rad.tolist(), effort
-            self._true_pub.publish(tm)
+            self._true_pub.publish(self._js_cdr.encode(t_ns, sim.q_rad.tolist(), sim.qd_rad.tolist(), effort))
         every = self.flange_pose_every
         if every > 0 and sim.step_index % every == 0:
             self._publish_pose(sec, nsec)
         self._last_publish_s = now = self._now_s()
         self.stepper.state_published(now)
         if self._in_loop or self._observers:
-            self._answer_in_loop(t_ns, msg.name, msg.position, msg.velocity, effort)
+            self._answer_in_loop(t_ns, self._js_names, q, qd, effort)
 
     def _answer_in_loop(self, stamp_ns: int, names: Sequence[str], q: Sequence[float], qd: Sequence[float],
                         effort: Sequence[float]) -> None:
@@ -295,10 +289,11 @@ class PumaSimNode(Node):
             cmd_effort.append(u)
         if not cmd_names:
             return
-        cmd = self._cmd_msg
-        cmd.header.stamp.sec, cmd.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-        cmd.name, cmd.effort = cmd_names, cmd_effort
-        self._cmd_pub.publish(cmd)
+        key = tuple(cmd_names)
+        enc = self._cmd_cdr.get(key)
+        if enc is None:
+            enc = self._cmd_cdr[key] = EffortCommandCdr(key)
+        self._cmd_pub.publish(enc.encode(stamp_ns, cmd_effort))
         res = self.stepper.offer(cmd_names, cmd_effort, stamp_ns, self._now_s())
         if res.kind is not None:
             self.rejections.reject(res.kind, res.detail)

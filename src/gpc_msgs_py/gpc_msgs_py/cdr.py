@@ -1,0 +1,106 @@
+"""Serialized ``sensor_msgs/JointState`` for the per-step publishers, without building a message.
+
+``rclpy`` publishes ``bytes`` as an already serialized message (``Publisher.publish`` takes either).
+Converting a Python ``JointState`` to its C form costs most of a publish (about 28 µs of 33 µs for
+six joints, 38 µs for a 25-field status on the development machine; ``docs/performance.md``), and
+the names, the part that costs most, are the same in every message of a stream. :class:`JointStateCdr`
+serializes them once and fills in only the stamp and the numbers.
+
+The encoding is the one every ROS 2 middleware uses on the wire and rosbag2 stores: a 4-byte
+encapsulation header for little-endian plain CDR (``00 01 00 00``) and then the fields in order,
+each aligned to its own size counted from the end of that header (OMG DDS-XTypes 1.3, 7.4.3.5,
+"XCDR version 1"). Padding is zero, so the bytes equal those of a CDR serializer that zeroes its
+padding (rosbags' ``serialize_cdr``; the test compares them bit for bit).
+"""
+from __future__ import annotations
+
+import struct
+from typing import Sequence
+
+from gpc_msgs_py.errors import MessageError
+
+CDR_LE_HEADER = b"\x00\x01\x00\x00"
+"""Encapsulation header: plain CDR, little-endian (representation id ``CDR_LE``, options 0)."""
+
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+_INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
+
+
+def _pad(offset: int, align: int) -> bytes:
+    return b"\x00" * (-offset % align)
+
+
+def _cdr_string(text: str, offset: int) -> bytes:
+    """A CDR string at payload ``offset``: padding to 4, length with the terminating NUL, bytes, NUL."""
+    data = text.encode("utf-8")
+    if b"\x00" in data:
+        raise MessageError(f"string {text!r} holds a NUL character, which CDR cannot carry")
+    return _pad(offset, 4) + _U32.pack(len(data) + 1) + data + b"\x00"
+
+
+class JointStateCdr:
+    """Serializes ``JointState`` messages with fixed ``name`` and ``frame_id``.
+
+    Parameters
+    ----------
+    names : sequence of str
+        ``name`` of every message.
+    frame_id : str
+        ``header.frame_id`` of every message.
+
+    Examples
+    --------
+    >>> enc = JointStateCdr(["joint1"])
+    >>> len(enc.encode(1_500_000_000, [0.25]))
+    52
+    """
+
+    def __init__(self, names: Sequence[str], frame_id: str = "") -> None:
+        self.names = tuple(names)
+        self.frame_id = frame_id
+        # Payload offsets count from the end of the encapsulation header; the stamp is 8 bytes.
+        head = _cdr_string(frame_id, 8)
+        head += _pad(8 + len(head), 4) + _U32.pack(len(self.names))
+        for name in self.names:
+            head += _cdr_string(name, 8 + len(head))
+        self._head = head
+        self._end = 8 + len(head)
+        self._layouts: dict[tuple[int, int, int], struct.Struct] = {}
+
+    def _layout(self, counts: tuple[int, int, int]) -> struct.Struct:
+        """The whole message as one ``struct`` format for these sequence lengths (cached)."""
+        fmt = f"<4siI{len(self._head)}s"
+        offset = self._end
+        for count in counts:
+            fmt += "x" * (-offset % 4) + "I"
+            offset += -offset % 4 + 4
+            if count:
+                fmt += "x" * (-offset % 8) + f"{count}d"
+                offset += -offset % 8 + 8 * count
+        layout = self._layouts[counts] = struct.Struct(fmt)
+        return layout
+
+    def encode(self, stamp_ns: int, position: Sequence[float],
+               velocity: Sequence[float] = (), effort: Sequence[float] = ()) -> bytes:
+        """The serialized message stamped ``stamp_ns`` (ns since the clock's epoch) with these numbers.
+
+        The sequences are of floats (a list is fastest; ``ndarray.tolist()`` first).
+
+        Raises
+        ------
+        MessageError
+            If ``stamp_ns`` is beyond the int32 seconds of ``builtin_interfaces/Time``, or
+            a sequence holds something other than numbers.
+        """
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        if not _INT32_MIN <= sec <= _INT32_MAX:
+            raise MessageError(f"stamp {stamp_ns} ns is outside builtin_interfaces/Time's int32 seconds "
+                               f"{_INT32_MIN}..{_INT32_MAX} s")
+        counts = (len(position), len(velocity), len(effort))
+        layout = self._layouts.get(counts) or self._layout(counts)
+        try:
+            return layout.pack(CDR_LE_HEADER, sec, nanosec, self._head, counts[0], *position, counts[1], *velocity,
+                               counts[2], *effort)
+        except struct.error as exc:
+            raise MessageError(f"JointState sequences must hold numbers: {exc}") from None
