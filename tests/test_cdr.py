@@ -7,7 +7,7 @@ from rclpy.serialization import deserialize_message
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
-from gpc_msgs_py.cdr import JointStateCdr
+from gpc_msgs_py.cdr import JointStateCdr, TFMessageCdr
 from gpc_msgs_py.contract import JOINT_NAMES
 from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.messages import EffortCommandCdr, make_effort_command, parse_effort_command
@@ -80,3 +80,46 @@ def test_serialized_effort_command_is_the_contracts_command() -> None:
         (ref.header, list(ref.name), list(ref.position), list(ref.velocity), list(ref.effort))
     parsed = parse_effort_command(msg, known_joints=JOINT_NAMES)
     np.testing.assert_array_equal(parsed.effort_nm, effort)
+
+
+def rosbags_tf_cdr(frames: list[tuple[str, str]], stamp_ns: int, values: np.ndarray) -> bytes:
+    t = TYPESTORE.types
+    sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+    transforms = [
+        t["geometry_msgs/msg/TransformStamped"](
+            header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=parent),
+            child_frame_id=child,
+            transform=t["geometry_msgs/msg/Transform"](
+                translation=t["geometry_msgs/msg/Vector3"](x=v[0], y=v[1], z=v[2]),
+                rotation=t["geometry_msgs/msg/Quaternion"](x=v[3], y=v[4], z=v[5], w=v[6])))
+        for (parent, child), v in zip(frames, values)]
+    return bytes(TYPESTORE.serialize_cdr(t["tf2_msgs/msg/TFMessage"](transforms=transforms), "tf2_msgs/msg/TFMessage"))
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_tf_bytes_equal_rosbags_and_decode_in_rclpy(seed: int) -> None:
+    from tf2_msgs.msg import TFMessage
+
+    rng = np.random.default_rng(seed)
+    frames = [("p" * int(rng.integers(0, 7)) + str(i), "c" * int(rng.integers(0, 7)) + str(i))
+              for i in range(int(rng.integers(0, 8)))]
+    stamp_ns = int(rng.integers(0, 2**31 - 1)) * 1_000_000_000 + int(rng.integers(0, 1_000_000_000))
+    values = rng.normal(size=(len(frames), 7))
+    data = TFMessageCdr(frames).encode(stamp_ns, values.tolist())
+    assert data == rosbags_tf_cdr(frames, stamp_ns, values)
+    msg = deserialize_message(data, TFMessage)
+    assert [(ts.header.frame_id, ts.child_frame_id) for ts in msg.transforms] == frames
+    for ts, v in zip(msg.transforms, values):
+        assert ts.header.stamp.sec * 1_000_000_000 + ts.header.stamp.nanosec == stamp_ns
+        tr, rot = ts.transform.translation, ts.transform.rotation
+        np.testing.assert_array_equal([tr.x, tr.y, tr.z, rot.x, rot.y, rot.z, rot.w], v)
+
+
+@pytest.mark.parametrize(("transforms", "match"), [
+    ([], "0 transforms for 1 frame pairs"),
+    ([[0.0] * 6], "got 6 numbers"),
+    ([["x"] * 7], "must hold numbers"),
+])
+def test_bad_tf_transforms_are_refused(transforms: list, match: str) -> None:
+    with pytest.raises(MessageError, match=match):
+        TFMessageCdr([("a", "b")]).encode(0, transforms)

@@ -152,3 +152,56 @@ def test_attach_needs_in_loop_and_distinct_joints(rclpy_context) -> None:
     with pytest.raises(ValueError, match=r"must be distinct joints"):
         sim.attach_in_loop([HoldGravity("elbow", 0.0)])
     sim.destroy_node()
+
+
+def _fifo_allowed() -> bool:
+    """Whether this process may put a thread under SCHED_FIFO (probed on a throwaway thread)."""
+    import os
+
+    allowed: list[bool] = []
+
+    def probe() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            allowed.append(True)
+        except OSError:
+            allowed.append(False)
+
+    t = threading.Thread(target=probe)
+    t.start()
+    t.join()
+    return allowed[0]
+
+
+class RecordPolicy(HoldGravity):
+    """Also records the scheduling policy of the thread that calls it (the loop's)."""
+
+    def __init__(self, joint: str, tau_nm: float) -> None:
+        super().__init__(joint, tau_nm)
+        self.policies: set[int] = set()
+
+    def answer(self, stamp_ns: int, names: Sequence[str], position_rad: Sequence[float],
+               velocity_rad_s: Sequence[float], effort_nm: Sequence[float]) -> float | None:
+        import os
+
+        self.policies.add(os.sched_getscheduler(0))
+        return super().answer(stamp_ns, names, position_rad, velocity_rad_s, effort_nm)
+
+
+@pytest.mark.parametrize("priority", [0, 50])
+def test_the_realtime_loop_thread_runs_under_sched_fifo_at_thread_priority(rclpy_context, gravity_nm,
+                                                                            priority: int) -> None:
+    import os
+
+    got: list[tuple[int, tuple[str, ...]]] = []
+    listener = make_listener(rclpy_context, got)
+    sim = make_sim(rclpy_context, 200 * DT_S, stepping="realtime", thread_priority=priority,
+                   max_deadline_miss_ratio=1.0)
+    controllers = [RecordPolicy(j, float(gravity_nm[i])) for i, j in enumerate(JOINT_NAMES)]
+    sim.attach_in_loop(controllers)
+    run_in_loop(rclpy_context, sim, listener)
+    assert sim.done
+    fifo = priority > 0 and _fifo_allowed()
+    assert controllers[0].policies == {os.SCHED_FIFO if fifo else os.SCHED_OTHER}
+    # the caller's own thread keeps its policy
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER

@@ -20,9 +20,9 @@ from gpc_bringup.offline import run_offline
 from gpc_bringup.rundata import run_data_from_bag
 from gpc_msgs_py.executables import resolve_executable
 
-# Run alone (exclusive): beside the other worker's live runs the composed recorder, starved of CPU,
-# lost 13 and 52 of 10001 states in two fresh-clone suite runs (an invalid run since validity.missing_states).
-pytestmark = [pytest.mark.ros, pytest.mark.exclusive]
+# The recorder paces lockstep (puma_sim.recorder_pacing): beside the other worker's live runs the composed
+# recorder lost 13 and 52 of 10001 states in two fresh-clone suite runs before it did (exit 3 since missing_states).
+pytestmark = pytest.mark.ros
 
 DURATION_S = 10.0
 

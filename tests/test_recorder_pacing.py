@@ -5,7 +5,7 @@ import struct
 
 import pytest
 
-from gpc_bringup.recorder_node import cdr_header_stamp_ns
+from gpc_msgs_py.cdr import header_stamp_ns
 from gpc_msgs_py.contract import RECORDER_PROGRESS_EVERY, STREAM_DEPTH
 from puma_sim.parameters import PARAMETERS
 from puma_sim.recorder_pacing import RecorderPacer
@@ -89,4 +89,4 @@ def test_the_limit_leaves_the_reliable_histories_room() -> None:
 def test_the_recorder_reads_the_stamp_from_the_cdr_header(endianness: str) -> None:
     encapsulation = b"\x00\x01\x00\x00" if endianness == "<" else b"\x00\x00\x00\x00"
     data = encapsulation + struct.pack(endianness + "iI", 12, 345_000_000) + b"\x00" * 16
-    assert cdr_header_stamp_ns(data) == 12_345_000_000
+    assert header_stamp_ns(data) == 12_345_000_000

@@ -10,13 +10,14 @@ import pinocchio as pin
 import pytest
 from numpy.testing import assert_allclose
 
+from gpc_msgs_py.cdr import header_stamp_ns
 from gpc_msgs_py.contract import JOINT_NAMES, JOINT_STATES_TOPIC, ROBOT_DESCRIPTION_TOPIC, TF_TOPIC, TOPIC_TYPES
+from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.executables import resolve_executable
 from gpc_msgs_py.messages import make_joint_state
 from gpc_msgs_py.qos import LATCHED_QOS, STATE_QOS
-from puma_sim.kinematic_tree import KinematicTree, KinematicTreeError
+from puma_sim.kinematic_tree import KinematicTree, KinematicTreeError, quaternion_multiply
 from puma_sim.robot import build_pinocchio_model, load_robot
-from puma_sim.state_publisher_node import header_stamp_ns
 from puma_sim.urdf import build_model_from_urdf, read_urdf
 from rostest_utils import wait_until
 
@@ -72,6 +73,19 @@ def test_link_poses_equal_pinocchio_and_dh(tree: KinematicTree, urdf_text: str) 
             assert np.linalg.norm(t.rotation) == pytest.approx(1.0, abs=1e-15)
 
 
+def test_transform_values_are_the_quaternion_product_bit_for_bit(tree: KinematicTree) -> None:
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        q = rng.uniform(-np.pi, np.pi, size=len(tree.movable))
+        for j, v in zip(tree.joints, tree.transform_values(q.tolist())):
+            if j.type == "fixed":
+                want = j.quaternion
+            else:
+                half = 0.5 * q[tree.movable.index(j.name)]
+                want = quaternion_multiply(j.quaternion, np.array([*(j.axis * np.sin(half)), np.cos(half)]))
+            np.testing.assert_array_equal(v, [*j.xyz, *want], err_msg=j.name)
+
+
 def test_positions_by_name(tree: KinematicTree) -> None:
     names = list(reversed(JOINT_NAMES)) + ["extra"]
     q = tree.positions_from_names(names, [6.0, 5.0, 4.0, 3.0, 2.0, 1.0, 9.0])
@@ -101,7 +115,7 @@ def test_header_stamp_is_read_from_the_cdr_bytes() -> None:
 
     cdr = serialize_message(make_joint_state(list(JOINT_NAMES), 12_345_678_901, [0.0] * 6, [0.0] * 6, [0.0] * 6))
     assert header_stamp_ns(cdr) == 12_345_678_901
-    with pytest.raises(ValueError, match="not a little-endian CDR"):
+    with pytest.raises(MessageError, match="not a plain CDR message with a header"):
         header_stamp_ns(b"\x00\x00\x00")
 
 

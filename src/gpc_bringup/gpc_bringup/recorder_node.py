@@ -39,7 +39,6 @@ Parameters: :data:`gpc_bringup.recorder_parameters.PARAMETERS`.
 from __future__ import annotations
 
 import importlib
-import struct
 import sys
 import time
 from typing import Any, Callable
@@ -56,23 +55,17 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from gpc_bringup.recorder_parameters import COMPRESSIONS, PARAMETERS
 from gpc_msgs_py.bag import BagError, BagWriteError, BagWriter
 from gpc_msgs_py.bag.qos import qos_to_dict
+from gpc_msgs_py.cdr import header_stamp_ns
 from gpc_msgs_py.contract import (
     DIAGNOSTICS_TOPIC, EXIT_RUN_FAILED, JOINT_STATES_TOPIC, RECORDER_PROGRESS_EVERY, RECORDER_PROGRESS_TOPIC,
 )
+from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.node_runtime import ConfigError, check_overrides, declare_parameters, run_node
 from gpc_msgs_py.qos import STATUS_QOS
 
 SUBSCRIPTION_DEPTH = 5000
 FLUSH_PERIOD_S = 1.0
 DIAGNOSTICS_PERIOD_S = 1.0
-_CDR_STAMP = {0: struct.Struct(">iI"), 1: struct.Struct("<iI")}
-"""A message's leading ``header.stamp`` (sec, nanosec) after the 4-byte CDR encapsulation, by endianness."""
-
-
-def cdr_header_stamp_ns(data: bytes) -> int:
-    """The ``header.stamp`` of a serialised message that starts with a ``std_msgs/Header``, ns."""
-    sec, nanosec = _CDR_STAMP[data[1] & 1].unpack_from(data, 4)
-    return sec * 1_000_000_000 + nanosec
 
 
 def adapted_qos(publisher_profiles: list[Any]) -> QoSProfile:
@@ -208,8 +201,8 @@ class McapRecorderNode(Node):
         if self._states_taken % RECORDER_PROGRESS_EVERY:
             return
         try:
-            t_ns = cdr_header_stamp_ns(data)
-        except (struct.error, IndexError):
+            t_ns = header_stamp_ns(data)
+        except MessageError:
             return  # not a JointState; the bag has it as it came
         msg = self._progress_msg
         msg.sec, msg.nanosec = divmod(t_ns, 1_000_000_000)

@@ -1,10 +1,12 @@
-"""Serialized ``sensor_msgs/JointState`` for the per-step publishers, without building a message.
+"""Serialized ``sensor_msgs/JointState`` and ``tf2_msgs/TFMessage`` for the per-step publishers, without building a message.
 
 ``rclpy`` publishes ``bytes`` as an already serialized message (``Publisher.publish`` takes either).
 Converting a Python ``JointState`` to its C form costs most of a publish (about 28 µs of 33 µs for
 six joints, 38 µs for a 25-field status on the development machine; ``docs/performance.md``), and
 the names, the part that costs most, are the same in every message of a stream. :class:`JointStateCdr`
-serializes them once and fills in only the stamp and the numbers.
+serializes them once and fills in only the stamp and the numbers; :class:`TFMessageCdr` does the same
+for a ``/tf`` message of fixed frames (building its nested Python message cost 0.3 to 1.4 ms per
+message in the composed loop).
 
 The encoding is the one every ROS 2 middleware uses on the wire and rosbag2 stores: a 4-byte
 encapsulation header for little-endian plain CDR (``00 01 00 00``) and then the fields in order,
@@ -25,6 +27,25 @@ CDR_LE_HEADER = b"\x00\x01\x00\x00"
 _U32 = struct.Struct("<I")
 _STAMP = struct.Struct("<iI")
 _INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
+
+
+_STAMP_BY_ENDIANNESS = {0: struct.Struct(">iI"), 1: struct.Struct("<iI")}
+
+
+def header_stamp_ns(data: bytes) -> int:
+    """The ``header.stamp`` (ns) of a serialized message whose first field is a ``std_msgs/Header``.
+
+    Reads the 8 bytes after the encapsulation header, in the byte order it names, without deserializing.
+
+    Raises
+    ------
+    MessageError
+        If ``data`` is too short or its encapsulation is not plain CDR.
+    """
+    if len(data) < 12 or data[0] != 0 or data[1] > 1:
+        raise MessageError(f"not a plain CDR message with a header ({len(data)} bytes)")
+    sec, nanosec = _STAMP_BY_ENDIANNESS[data[1]].unpack_from(data, 4)
+    return sec * 1_000_000_000 + nanosec
 
 
 def _pad(offset: int, align: int) -> bytes:
@@ -53,7 +74,7 @@ class JointStateCdr:
     --------
     >>> enc = JointStateCdr(["joint1"])
     >>> len(enc.encode(1_500_000_000, [0.25]))
-    52
+    60
     """
 
     def __init__(self, names: Sequence[str], frame_id: str = "") -> None:
@@ -104,3 +125,65 @@ class JointStateCdr:
                                counts[2], *effort)
         except struct.error as exc:
             raise MessageError(f"JointState sequences must hold numbers: {exc}") from None
+
+
+class TFMessageCdr:
+    """Serializes ``tf2_msgs/TFMessage`` messages of fixed ``(frame_id, child_frame_id)`` pairs, one stamp.
+
+    Every offset of such a message is fixed, so the whole message is one ``struct`` format.
+
+    Parameters
+    ----------
+    frames : sequence of (str, str)
+        ``(header.frame_id, child_frame_id)`` of each ``TransformStamped``, in order.
+
+    Examples
+    --------
+    >>> enc = TFMessageCdr([("base_link", "link1")])
+    >>> len(enc.encode(0, [[0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 1.0]]))
+    100
+    """
+
+    def __init__(self, frames: Sequence[tuple[str, str]]) -> None:
+        self.frames = tuple((str(a), str(b)) for a, b in frames)
+        fmt = "<4sI"
+        offset = 4  # payload offset after the sequence length
+        blocks: list[bytes] = []
+        for parent, child in self.frames:
+            # TransformStamped: header (stamp, frame_id), child_frame_id, translation (3 d), rotation (4 d).
+            fmt += "x" * (-offset % 4) + "iI"
+            offset += -offset % 4 + 8
+            strings = _cdr_string(parent, offset)
+            strings += _cdr_string(child, offset + len(strings))
+            blocks.append(strings)
+            fmt += f"{len(strings)}s"
+            offset += len(strings)
+            fmt += "x" * (-offset % 8) + "7d"
+            offset += -offset % 8 + 56
+        self._strings = blocks
+        self._layout = struct.Struct(fmt)
+
+    def encode(self, stamp_ns: int, transforms: Sequence[Sequence[float]]) -> bytes:
+        """The serialized message stamped ``stamp_ns``; ``transforms[i]`` is ``(x, y, z, qx, qy, qz, qw)`` of frame pair i.
+
+        Raises
+        ------
+        MessageError
+            If the stamp is beyond the int32 seconds of ``builtin_interfaces/Time``, the number of
+            transforms is not the number of frame pairs, or one is not seven numbers.
+        """
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        if not _INT32_MIN <= sec <= _INT32_MAX:
+            raise MessageError(f"stamp {stamp_ns} ns is outside builtin_interfaces/Time's int32 seconds "
+                               f"{_INT32_MIN}..{_INT32_MAX} s")
+        if len(transforms) != len(self.frames):
+            raise MessageError(f"{len(transforms)} transforms for {len(self.frames)} frame pairs")
+        args: list[object] = [CDR_LE_HEADER, len(self.frames)]
+        for strings, values in zip(self._strings, transforms):
+            if len(values) != 7:
+                raise MessageError(f"a transform is (x, y, z, qx, qy, qz, qw), got {len(values)} numbers")
+            args += (sec, nanosec, strings, *values)
+        try:
+            return self._layout.pack(*args)
+        except struct.error as exc:
+            raise MessageError(f"TFMessage transforms must hold numbers: {exc}") from None

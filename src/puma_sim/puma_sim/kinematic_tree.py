@@ -104,6 +104,11 @@ class KinematicTree:
         self.root = root
         self.movable = tuple(j.name for j in self.joints if j.type != "fixed")
         self._index = {name: i for i, name in enumerate(self.movable)}
+        # Plain floats: numpy scalar arithmetic costs about ten times more per operation.
+        self._plain = tuple(
+            (tuple(map(float, j.xyz)), tuple(map(float, j.quaternion)), tuple(map(float, j.axis)),
+             -1 if j.type == "fixed" else self._index[j.name])
+            for j in self.joints)
 
     @classmethod
     def from_urdf(cls, urdf: str) -> "KinematicTree":
@@ -164,18 +169,31 @@ class KinematicTree:
 
     def transforms(self, q: Sequence[float] | Mapping[str, float]) -> list[Transform]:
         """Parent-to-child transform of every joint (tree order) at positions ``q`` (ordered as :attr:`movable`)."""
+        return [Transform(j.parent, j.child, j.xyz, np.array(v[3:]) if j.type != "fixed" else j.quaternion)
+                for j, v in zip(self.joints, self.transform_values(q))]
+
+    def transform_values(self, q: Sequence[float] | Mapping[str, float]) -> list[list[float]]:
+        """:meth:`transforms` as ``[x, y, z, qx, qy, qz, qw]`` floats per joint (what ``/tf`` carries).
+
+        A revolute or continuous joint at angle ``q`` turns its origin's quaternion by the axis-angle
+        quaternion ``(axis sin(q/2), cos(q/2))`` (Hamilton product, as :func:`quaternion_multiply`).
+        """
         values = [q[name] for name in self.movable] if isinstance(q, Mapping) else list(q)
         if len(values) != len(self.movable):
             raise KinematicTreeError(f"got {len(values)} joint positions, expected {len(self.movable)} ({', '.join(self.movable)})")
         out = []
-        for j in self.joints:
-            if j.type == "fixed":
-                rotation = j.quaternion
-            else:
-                half = 0.5 * float(values[self._index[j.name]])
-                s = math.sin(half)
-                rotation = quaternion_multiply(j.quaternion, np.array([j.axis[0] * s, j.axis[1] * s, j.axis[2] * s, math.cos(half)]))
-            out.append(Transform(j.parent, j.child, j.xyz, rotation))
+        for (x, y, z), (ax, ay, az, aw), (ux, uy, uz), index in self._plain:
+            if index < 0:
+                out.append([x, y, z, ax, ay, az, aw])
+                continue
+            half = 0.5 * float(values[index])
+            s = math.sin(half)
+            bx, by, bz, bw = ux * s, uy * s, uz * s, math.cos(half)
+            out.append([x, y, z,
+                        aw * bx + ax * bw + ay * bz - az * by,
+                        aw * by - ax * bz + ay * bw + az * bx,
+                        aw * bz + ax * by - ay * bx + az * bw,
+                        aw * bw - ax * bx - ay * by - az * bz])
         return out
 
     def link_poses(self, q: Sequence[float] | Mapping[str, float]) -> dict[str, np.ndarray]:

@@ -73,6 +73,11 @@ PARAMETERS = ParamTable("/puma_sim", [
               f"a step is held, its commands in, while it would be further ahead, so that a starved recorder "
               f"paces the run instead of losing states from the bag (at most half the streams' history depth "
               f"{STREAM_DEPTH}); 0 = never wait for the recorder", int_range=(0, STREAM_DEPTH // 2)),
+    ParamSpec("thread_priority", 50,
+              "realtime, in-loop (composed): SCHED_FIFO priority of the control loop's thread, as ros2_control's "
+              "controller manager sets for its update thread; 0 = normal scheduling. Without the right to it "
+              "(CAP_SYS_NICE or an rtprio limit) the loop warns once and runs at normal priority",
+              read_only=True, int_range=(0, 99)),
     ParamSpec("max_deadline_miss_ratio", 0.01,
               "realtime: the run is invalid when more than this share of its steps missed their deadline "
               "(a command set incomplete at the step's wall-clock deadline)",

@@ -46,6 +46,7 @@ with :meth:`PumaSimNode.call_in_loop` and applied between steps.
 from __future__ import annotations
 
 import math
+import os
 import queue
 import sys
 import threading
@@ -207,6 +208,7 @@ class PumaSimNode(Node):
         self.start_settle = float(self._p("start_settle"))
         self.flange_pose_every = int(self._p("flange_pose_every"))
         self.clock_every = int(self._p("clock_every"))
+        self.thread_priority = int(self._p("thread_priority"))
         self._tau_limits = np.asarray(self.robot.tau_max_nm, dtype=float)
         self.pacer = RecorderPacer(int(self._p("recorder_lag_limit")), self.sim.dt_ns, RECORDER_STALL_TIMEOUT_S)
 
@@ -397,7 +399,7 @@ class PumaSimNode(Node):
                 f"stepping took {st.stepping_wall_s:.3f} s wall; deadline misses {st.deadline_misses}, late commands "
                 f"{st.late_commands}, overruns {st.overruns}; latency p50/p99/max {st.latency.percentile(50):.0f}/"
                 f"{st.latency.percentile(99):.0f}/{st.latency.max_us:.0f} us over {st.latency.count} states; "
-                f"{self.pacer.summary()}")
+                + (self.pacer.summary() if st.lockstep else "realtime: paced by the wall clock"))
             verdict = st.verdict()
             if not verdict.valid:
                 self.get_logger().error(f"run invalid: {verdict.text()}")
@@ -553,6 +555,19 @@ class PumaSimNode(Node):
         while not calls.empty():
             calls.get_nowait()()
 
+    def _enter_realtime_scheduling(self) -> None:
+        """Put the calling thread (the realtime loop) under SCHED_FIFO at ``thread_priority``, if allowed."""
+        priority = self.thread_priority
+        if priority == 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError) as exc:
+            self.get_logger().warning(f"thread_priority={priority}: could not enable SCHED_FIFO for the control loop "
+                                      f"({exc}); it runs at normal priority and may miss deadlines")
+            return
+        self.get_logger().info(f"control loop thread under SCHED_FIFO, priority {priority}")
+
     def run_loop(self, should_stop: Callable[[], bool] = lambda: False) -> None:
         """In-loop: run the experiment on the calling thread until :attr:`done` or ``should_stop()``.
 
@@ -564,6 +579,8 @@ class PumaSimNode(Node):
             raise RuntimeError("run_loop needs PumaSimNode(in_loop=True)")
         st = self.stepper
         dt = self.sim.dt_s
+        if not st.lockstep:
+            self._enter_realtime_scheduling()
         next_diag_s = self._now_s() + 1.0
         while not self.done and not should_stop():
             self._drain_calls()

@@ -25,19 +25,19 @@ publisher, so a late subscriber (Foxglove, the recorder) never sees two descript
 """
 from __future__ import annotations
 
-import struct
 import sys
 from typing import Any, Callable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from gpc_msgs_py.cdr import TFMessageCdr, header_stamp_ns
 from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC, ROBOT_DESCRIPTION_TOPIC, TF_TOPIC
+from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.node_runtime import ConfigError, Rejections, call_now, check_overrides, declare_parameters, run_node
 from gpc_msgs_py.qos import LATCHED_QOS, STATE_QOS, STATUS_QOS
 from puma_sim.kinematic_tree import KinematicTree, KinematicTreeError
@@ -55,16 +55,7 @@ JOINT_STATES_QOS = STATE_QOS
 """The simulator's own profile (depth 2000): a burst of states while this process is descheduled is
 queued, not overwritten. Every state is taken, a callback each (taking the queue from a timer instead
 measured no cheaper: the middleware's receive thread wakes per message either way)."""
-_STAMP = struct.Struct("<iI")
 DIAGNOSTICS_PERIOD_S = 1.0
-
-
-def header_stamp_ns(cdr: bytes) -> int:
-    """Stamp (ns) of a serialised message whose first field is a std_msgs/Header (little-endian CDR)."""
-    if len(cdr) < 12 or cdr[1] != 0x01:
-        raise ValueError(f"not a little-endian CDR message with a header ({len(cdr)} bytes)")
-    sec, nsec = _STAMP.unpack_from(cdr, 4)
-    return sec * 1_000_000_000 + nsec
 
 
 class StatePublisherNode(Node):
@@ -109,10 +100,8 @@ class StatePublisherNode(Node):
     def _use(self, urdf: str) -> None:
         """Compute /tf from ``urdf`` from now on (raises :class:`KinematicTreeError` if it is unusable)."""
         tree = KinematicTree.from_urdf(urdf)
-        msg = TFMessage(transforms=[TransformStamped() for _ in tree.joints])
-        for ts, joint in zip(msg.transforms, tree.joints):
-            ts.header.frame_id, ts.child_frame_id = joint.parent, joint.child
-        self.urdf, self.tree, self._msg = urdf, tree, msg
+        self.urdf, self.tree = urdf, tree
+        self._tf_cdr = TFMessageCdr([(joint.parent, joint.child) for joint in tree.joints])
         self._last_bucket = None
 
     def _log_tree(self, origin: str) -> None:
@@ -141,8 +130,8 @@ class StatePublisherNode(Node):
             return
         try:
             stamp_ns = header_stamp_ns(cdr)
-        except ValueError as exc:
-            self.rejections.reject("malformed", str(exc))
+        except MessageError as exc:
+            self.rejections.reject(exc.kind, str(exc))
             return
         bucket = stamp_ns // self.period_ns
         if bucket == self._last_bucket:
@@ -167,13 +156,8 @@ class StatePublisherNode(Node):
             self.rejections.reject("incomplete", f"state at {stamp_ns} ns lacks a finite position of one of {list(tree.movable)}")
             return
         self._last_bucket = bucket
-        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
-        for ts, t in zip(self._msg.transforms, tree.transforms(q)):
-            ts.header.stamp.sec, ts.header.stamp.nanosec = sec, nanosec
-            tr, rot = ts.transform.translation, ts.transform.rotation
-            tr.x, tr.y, tr.z = float(t.translation[0]), float(t.translation[1]), float(t.translation[2])
-            rot.x, rot.y, rot.z, rot.w = (float(v) for v in t.rotation)
-        self.tf_pub.publish(self._msg)
+        # Serialized directly (gpc_msgs_py.cdr): building the nested TFMessage cost most of the publish.
+        self.tf_pub.publish(self._tf_cdr.encode(stamp_ns, tree.transform_values(q)))
         self.sent += 1
 
     def _publish_diagnostics(self) -> None:
