@@ -1,10 +1,13 @@
 """A starved recorder paces a lockstep run instead of losing its states (puma_sim.recorder_pacing).
 
-The composed stack runs the paper's experiment while this test freezes the recorder's process (SIGSTOP)
+The stack runs the paper's experiment while this test freezes the recorder's process (SIGSTOP)
 long enough for the loop to publish more states than a reliable writer keeps (``STREAM_DEPTH``):
 
-- with the default ``recorder_lag_limit`` the simulator holds its loop at the limit, the recorder takes
+- with ``recorder_lag_limit`` at :data:`PACED_LIMIT` (so that even a slow run reaches it during the
+  freeze) the simulator holds its loop at the limit, the recorder takes
   everything once it is thawed, the run is valid (exit 0) and its bag equals the offline engine's run;
+  in both layouts (composed: the loop thread waits; processes: the command callback and the progress
+  callback step, the watchdog retries);
 - with ``recorder_lag_limit: 0`` (no pacing) the same freeze loses states, and the run is invalid
   (exit 3) with the one reason that names them: the pacing is what keeps the bag whole.
 """
@@ -24,7 +27,6 @@ from rosbags.highlevel import AnyReader
 from gpc_bringup.offline import run_offline
 from gpc_msgs_py.contract import EXIT_OK, EXIT_RUN_INVALID, JOINT_STATES_TOPIC, RECORDER_NODE, STREAM_DEPTH
 from gpc_msgs_py.executables import resolve_executable, share_file
-from puma_sim.parameters import PARAMETERS
 from rostest_utils import finish_experiment, launch_experiment, wait_until
 
 pytestmark = pytest.mark.ros
@@ -33,6 +35,8 @@ DURATION_S = 8.0
 DT_S = 1e-3
 FREEZE_WITH_PACING_S = 6.0
 """How long the recorder is frozen when the loop is paced: below the simulator's 10 s stall timeout."""
+PACED_LIMIT = 100
+"""``recorder_lag_limit`` of the paced runs: reached within the freeze above at a real-time factor of 0.02."""
 EQUAL_TOL_RAD = 1e-9
 """Lockstep is deterministic: a held step changes when it is taken, not what it computes."""
 PROGRESS = re.compile(r"sim t =\s+([\d.]+)/")
@@ -47,13 +51,13 @@ def _recorder_pid(out: Path) -> int:
     return int(json.loads((out / "nr" / "processes.json").read_text())[RECORDER_NODE]["pid"])
 
 
-def _run_with_frozen_recorder(tmp_path: Path, extra_config: str | None) -> tuple[int, str, Path]:
+def _run_with_frozen_recorder(tmp_path: Path, limit: int, composed: bool = True) -> tuple[int, str, Path]:
     out = tmp_path / "exp"
-    args = ["--mode", "nr", "--composed", "--duration", f"{DURATION_S:g}"]
-    if extra_config is not None:
-        layer = tmp_path / "layer.yaml"
-        layer.write_text(extra_config)
-        args += ["--config", str(share_file("gpc_bringup", "config/paper.yaml")), "--config", str(layer)]
+    paced = limit > 0
+    layer = tmp_path / "layer.yaml"
+    layer.write_text(f"/puma_sim:\n  ros__parameters:\n    recorder_lag_limit: {limit}\n")
+    args = ["--mode", "nr", "--duration", f"{DURATION_S:g}", *(["--composed"] if composed else []),
+            "--config", str(share_file("gpc_bringup", "config/paper.yaml")), "--config", str(layer)]
     proc, log = launch_experiment(resolve_executable("gpc_bringup", "gpc_experiment"), out, *args)
     try:
         wait_until(lambda: proc.poll() is not None or _sim_time_s(log) >= 0.0, 120.0, f"a progress line in {log}")
@@ -62,7 +66,7 @@ def _run_with_frozen_recorder(tmp_path: Path, extra_config: str | None) -> tuple
         pid = _recorder_pid(out)
         os.kill(pid, signal.SIGSTOP)
         try:
-            if extra_config is None:
+            if paced:
                 time.sleep(FREEZE_WITH_PACING_S)
             else:
                 # Frozen until the loop has published more states than a writer's history keeps.
@@ -89,16 +93,17 @@ def _bag_positions(bag: Path) -> np.ndarray:
     return np.asarray([states[k] for k in sorted(states)])
 
 
-def test_a_frozen_recorder_holds_the_loop_and_loses_nothing(tmp_path: Path) -> None:
-    code, text, out = _run_with_frozen_recorder(tmp_path, None)
+@pytest.mark.parametrize("layout", ["composed", "processes"])
+def test_a_frozen_recorder_holds_the_loop_and_loses_nothing(tmp_path: Path, layout: str) -> None:
+    code, text, out = _run_with_frozen_recorder(tmp_path, PACED_LIMIT, composed=layout == "composed")
     assert code == EXIT_OK, text
-    sim_log = (out / "nr" / "logs" / "composed.log").read_text(errors="replace")
+    log_name = "composed.log" if layout == "composed" else "puma_sim.log"
+    sim_log = (out / "nr" / "logs" / log_name).read_text(errors="replace")
     held = re.search(r"recorder pacing: held (\d+) times, ([\d.]+) s in all; largest lag (\d+) states \(limit (\d+)\)",
                      sim_log)
     assert held, sim_log
-    limit = int(PARAMETERS["recorder_lag_limit"].default)
     assert int(held[1]) >= 1 and float(held[2]) >= 0.5 * FREEZE_WITH_PACING_S, held[0]
-    assert int(held[4]) == limit and int(held[3]) <= limit + 1, held[0]
+    assert int(held[4]) == PACED_LIMIT and int(held[3]) <= PACED_LIMIT + 1, held[0]
     q = _bag_positions(out / "nr" / "bag")
     assert q.shape[0] == round(DURATION_S / DT_S) + 1
     offline = run_offline(out / "nr" / "params.yaml", "nr", duration_s=DURATION_S)
@@ -106,7 +111,7 @@ def test_a_frozen_recorder_holds_the_loop_and_loses_nothing(tmp_path: Path) -> N
 
 
 def test_without_pacing_the_same_freeze_loses_states_and_the_run_is_invalid(tmp_path: Path) -> None:
-    code, text, _out = _run_with_frozen_recorder(tmp_path, "/puma_sim:\n  ros__parameters:\n    recorder_lag_limit: 0\n")
+    code, text, _out = _run_with_frozen_recorder(tmp_path, 0)
     assert code == EXIT_RUN_INVALID, text
     reasons = re.findall(r"^  - (.*)$", text[text.index("INVALID:"):], flags=re.M)
     assert len(reasons) == 1 and re.fullmatch(

@@ -68,7 +68,7 @@ from std_srvs.srv import Trigger
 
 from gpc_msgs_py.contract import (
     BASE_FRAME, CLOCK_TOPIC, DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, EXIT_OK, EXIT_RUN_INVALID, FLANGE_POSE_TOPIC,
-    JOINT_NAMES, JOINT_STATES_TOPIC, RECORDER_PROGRESS_TOPIC, ROBOT_DESCRIPTION_TOPIC, SIM_RESET_SERVICE,
+    JOINT_NAMES, JOINT_STATES_TOPIC, RECORDER_NODE, RECORDER_PROGRESS_TOPIC, ROBOT_DESCRIPTION_TOPIC, SIM_RESET_SERVICE,
     SIM_STATUS_NAME, TRUE_JOINT_STATES_TOPIC, SimDiag,
 )
 from gpc_msgs_py.errors import MessageError
@@ -153,7 +153,8 @@ class PumaSimNode(Node):
             self._cmd_cdr: dict[tuple[str, ...], EffortCommandCdr] = {}
         else:
             self.create_subscription(JointState, EFFORT_COMMANDS_TOPIC, self._on_command, COMMAND_QOS)
-        self.create_subscription(Time, RECORDER_PROGRESS_TOPIC, self._on_recorder_progress, STATUS_QOS)
+        self._progress_sub = self.create_subscription(Time, RECORDER_PROGRESS_TOPIC, self._on_recorder_progress,
+                                                      STATUS_QOS)
         self.create_service(Trigger, SIM_RESET_SERVICE, self._on_reset)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -478,6 +479,8 @@ class PumaSimNode(Node):
         for topic, count in self.gate:
             if self.count_subscribers(topic) < count:
                 return
+        if not self._pacing_ready():
+            return
         if self._gate_open_at is None:
             self._gate_open_at = now
             if self.gate:
@@ -488,6 +491,18 @@ class PumaSimNode(Node):
         self._publish_state()
         if self.stepping == "realtime" and not self.in_loop:
             self._rt_timer = self.create_timer(self.sim.dt_s, self._on_realtime_tick, clock=self._steady)
+
+    def _pacing_ready(self) -> bool:
+        """Before state 0: the run's recorder, if it takes ``/joint_states``, is matched on its progress topic.
+
+        Its reports then reach the loop from the first states on, so a recorder starved right at the
+        start paces the run too.
+        """
+        if not self.stepper.lockstep or self.pacer.limit_states == 0:
+            return True
+        takes_states = any(f"{info.node_namespace.rstrip('/')}/{info.node_name}" == RECORDER_NODE
+                           for info in self.get_subscriptions_info_by_topic(JOINT_STATES_TOPIC))
+        return not takes_states or self._progress_sub.get_publisher_count() > 0
 
     def _on_realtime_tick(self) -> None:
         if self._finished_at is not None:
