@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from gpc_bringup.offline import run_offline
-from gpc_msgs_py.contract import JOINT_NAMES
+from gpc_msgs_py.contract import JOINT_NAMES, TOPIC_TYPES
 from gpc_msgs_py.executables import resolve_executable
 
 pytestmark = pytest.mark.ros
@@ -29,13 +29,8 @@ DT_NS = 1_000_000
 N_STEPS = 1000
 TOLERANCE_RAD = 1e-12
 """Lockstep is deterministic: each run equals the offline engine (0 difference measured)."""
-EXPECTED_TOPICS = {
-    "/joint_states", "/effort_commands", "/clock", "/flange_pose", "/reference_trajectory", "/diagnostics",
-    "/reference_states", "/rosout", "/parameter_events", "/tf", "/robot_description",
-    *(f"/gpc/{j}/status" for j in JOINT_NAMES),
-}
-"""Every topic the stack's nodes create (``/reference_states`` carries messages only with the
-trajectory publisher's stream on)."""
+EXPECTED_TOPICS = {*TOPIC_TYPES, "/rosout", "/parameter_events"}
+"""Every topic the stack's nodes create: the contract's topic table and ROS's own log and parameter events."""
 
 
 def bag_content(bag: Path) -> tuple[set[str], np.ndarray, np.ndarray, list[str], int]:
