@@ -51,6 +51,7 @@ from gpc_msgs_py.contract import (
     ROBOT_DESCRIPTION_TOPIC,
     TF_TOPIC,
     TRUE_JOINT_STATES_TOPIC,
+    node_fqn,
     status_topic,
 )
 from gpc_msgs_py.contract import (  # noqa: F401  (re-exported for the launcher)
@@ -94,11 +95,7 @@ def label_of(fqn: str) -> str:
 
 
 def _subscriber_nodes(node: Any, topic: str) -> list[str]:
-    out = []
-    for info in node.get_subscriptions_info_by_topic(topic):
-        ns = info.node_namespace.rstrip("/")
-        out.append(f"{ns}/{info.node_name}")
-    return out
+    return [node_fqn(info.node_namespace, info.node_name) for info in node.get_subscriptions_info_by_topic(topic)]
 
 
 @dataclass(frozen=True)

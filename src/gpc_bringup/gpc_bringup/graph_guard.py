@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
 from gpc_bringup.composed import SIM_TOPICS, STACK_TOPICS
-from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC
+from gpc_msgs_py.contract import DIAGNOSTICS_TOPIC, node_fqn
 
 GUARDED_TOPICS: tuple[str, ...] = tuple(dict.fromkeys(t for t in (*STACK_TOPICS, *SIM_TOPICS) if t != DIAGNOSTICS_TOPIC))
 """The stack's topics on which a foreign publisher or subscriber is an intruder."""
@@ -70,10 +70,6 @@ UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
 """The name rmw gives an endpoint discovered before its node's information: not judged."""
 
 
-def _fqn(namespace: str, name: str) -> str:
-    return f"{namespace.rstrip('/')}/{name}"
-
-
 def find_intrusions(node: Any, own_nodes: Iterable[str], *, tolerated: Mapping[str, int] | None = None,
                     ignore: Iterable[str] = (), topics: Iterable[str] = GUARDED_TOPICS,
                     own_running: int = 1) -> list[Intrusion]:
@@ -98,14 +94,14 @@ def find_intrusions(node: Any, own_nodes: Iterable[str], *, tolerated: Mapping[s
     skip = set(ignore)
     tolerated = tolerated or {}
     found: list[Intrusion] = []
-    names = Counter(_fqn(ns, n) for n, ns in node.get_node_names_and_namespaces())
+    names = Counter(node_fqn(ns, n) for n, ns in node.get_node_names_and_namespaces())
     for name in sorted(own):
         if names[name] > own_running + tolerated.get(name, 0):
             found.append(Intrusion(name, "", "name", names[name], min(own_running, names[name])))
     for topic in topics:
         for kind, infos in (("publisher", node.get_publishers_info_by_topic(topic)),
                             ("subscriber", node.get_subscriptions_info_by_topic(topic))):
-            by_node = [_fqn(i.node_namespace, i.node_name) for i in infos if i.node_name != UNKNOWN_NODE]
+            by_node = [node_fqn(i.node_namespace, i.node_name) for i in infos if i.node_name != UNKNOWN_NODE]
             own_count = sum(1 for n in by_node if n in own)
             for intruder in sorted({n for n in by_node if n not in own and n not in skip}):
                 found.append(Intrusion(intruder, topic, kind, len(by_node), own_count))

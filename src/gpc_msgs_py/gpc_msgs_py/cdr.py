@@ -29,7 +29,7 @@ _STAMP = struct.Struct("<iI")
 _INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
 
 
-_STAMP_BY_ENDIANNESS = {0: struct.Struct(">iI"), 1: struct.Struct("<iI")}
+_STAMP_BY_ENDIANNESS = {0: struct.Struct(">iI"), 1: _STAMP}
 
 
 def header_stamp_ns(data: bytes) -> int:

@@ -85,6 +85,11 @@ STATE_PUBLISHER_NODE: Final = "/robot_state_publisher"
 CONTROLLER_NAMESPACE: Final = "/gpc"
 
 
+def node_fqn(namespace: str, name: str) -> str:
+    """The fully qualified name of node ``name`` in ``namespace`` (``/`` or ``/gpc``, as the graph reports it)."""
+    return f"{namespace.rstrip('/')}/{name}"
+
+
 def controller_node(joint: str) -> str:
     """Return the fully qualified name of the controller of ``joint``, ``/gpc/<joint>``."""
     check_joint_name(joint)

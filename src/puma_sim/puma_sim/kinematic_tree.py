@@ -169,8 +169,7 @@ class KinematicTree:
 
     def transforms(self, q: Sequence[float] | Mapping[str, float]) -> list[Transform]:
         """Parent-to-child transform of every joint (tree order) at positions ``q`` (ordered as :attr:`movable`)."""
-        return [Transform(j.parent, j.child, j.xyz, np.array(v[3:]) if j.type != "fixed" else j.quaternion)
-                for j, v in zip(self.joints, self.transform_values(q))]
+        return [Transform(j.parent, j.child, j.xyz, np.array(v[3:])) for j, v in zip(self.joints, self.transform_values(q))]
 
     def transform_values(self, q: Sequence[float] | Mapping[str, float]) -> list[list[float]]:
         """:meth:`transforms` as ``[x, y, z, qx, qy, qz, qw]`` floats per joint (what ``/tf`` carries).

@@ -69,7 +69,7 @@ from std_srvs.srv import Trigger
 from gpc_msgs_py.contract import (
     BASE_FRAME, CLOCK_TOPIC, DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, EXIT_OK, EXIT_RUN_INVALID, FLANGE_POSE_TOPIC,
     JOINT_NAMES, JOINT_STATES_TOPIC, RECORDER_NODE, RECORDER_PROGRESS_TOPIC, ROBOT_DESCRIPTION_TOPIC, SIM_RESET_SERVICE,
-    SIM_STATUS_NAME, TRUE_JOINT_STATES_TOPIC, SimDiag,
+    SIM_STATUS_NAME, TRUE_JOINT_STATES_TOPIC, SimDiag, node_fqn,
 )
 from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.cdr import JointStateCdr
@@ -424,8 +424,12 @@ class PumaSimNode(Node):
             self.rejections.reject(res.kind, res.detail)
             return
         self._report_events(res.events)
-        if st.lockstep and st.ready() and not self._held_by_recorder(now):
-            self._step_and_publish(now)
+        self._step_when_answered(now)
+
+    def _step_when_answered(self, now_s: float) -> None:
+        """Lockstep: step once every answer is in, unless the recorder holds the loop."""
+        if self.stepper.lockstep and self.stepper.ready() and not self._held_by_recorder(now_s):
+            self._step_and_publish(now_s)
 
     def _held_by_recorder(self, now_s: float) -> bool:
         """Lockstep: True while the next state would be more than ``recorder_lag_limit`` states ahead of the recorder."""
@@ -444,10 +448,8 @@ class PumaSimNode(Node):
             return  # no state of this run has that stamp yet: not a report of it
         now = self._now_s()
         self.pacer.progress(t_ns, now)
-        st = self.stepper
-        if (not self.in_loop and st.started and st.lockstep and self._finished_at is None and st.ready()
-                and not self._held_by_recorder(now)):
-            self._step_and_publish(now)
+        if not self.in_loop and self.stepper.started and self._finished_at is None:
+            self._step_when_answered(now)
 
     def _on_watchdog(self) -> None:
         now = self._now_s()
@@ -500,7 +502,7 @@ class PumaSimNode(Node):
         """
         if not self.stepper.lockstep or self.pacer.limit_states == 0:
             return True
-        takes_states = any(f"{info.node_namespace.rstrip('/')}/{info.node_name}" == RECORDER_NODE
+        takes_states = any(node_fqn(info.node_namespace, info.node_name) == RECORDER_NODE
                            for info in self.get_subscriptions_info_by_topic(JOINT_STATES_TOPIC))
         return not takes_states or self._progress_sub.get_publisher_count() > 0
 
