@@ -92,6 +92,9 @@ def base() -> RunData:
      r"^joint5: 2 torque commands beyond the actuator limit 20\.1 N m were saturated$"),
     ("drop states 5, 6 and 90", r"^3 of its 400 states \(t = 0\.000 to 1\.995 s every 0\.005 s\) are missing from "
                                 r"/joint_states: the recorder did not take them$"),
+    # the launcher saw the simulator reach t = 2.495 s, the bag ends at 1.995 s: its tail was lost
+    (dict(sim_final_t_s=2.495), r"^100 of its 500 states \(t = 0\.000 to 2\.495 s every 0\.005 s\) are missing from "
+                                r"/joint_states: the recorder did not take them$"),
 ])
 def test_each_rule_makes_a_run_invalid_with_its_reason(base: RunData, change: dict | str, reason: str) -> None:
     if isinstance(change, str):  # states lost between the simulator and the bag: every per-state row

@@ -524,12 +524,21 @@ def _recovery_hint(out: Path, modes: Sequence[str]) -> None:
               file=sys.stderr, flush=True)
 
 
+def _run_data(result: RunResult) -> Any:
+    """The run's bag as :class:`~gpc_bringup.rundata.RunData`, with the final time the simulator reported live."""
+    from gpc_bringup.rundata import run_data_from_bag
+
+    run = run_data_from_bag(Path(result.bag_dir), label=result.mode)
+    run.sim_final_t_s = result.sim_time_s
+    return run
+
+
 def _report_invalid(args: argparse.Namespace, config_path: Sequence[Path], domain: int,
                     results: Sequence[RunResult], mode: str, reason: str) -> None:
     """Report what a run stopped as invalid left: the finished runs and, if its bag was closed, the stopped one."""
     from gpc_bringup.rundata import run_data_from_bag
 
-    runs = [run_data_from_bag(Path(r.bag_dir), label=r.mode) for r in results]
+    runs = [_run_data(r) for r in results]
     bag = args.out / mode / "bag"
     if (bag / "metadata.yaml").is_file():
         try:
@@ -551,7 +560,6 @@ def _report_invalid(args: argparse.Namespace, config_path: Sequence[Path], domai
 
 def run_live(args: argparse.Namespace, config_path: Sequence[Path], doc: dict[str, Any], modes: Sequence[str]) -> int:
     """The live stack, per mode, then the report."""
-    from gpc_bringup.rundata import run_data_from_bag
 
     with contextlib.ExitStack() as stack:
         if args.domain_id is None:
@@ -611,7 +619,7 @@ def run_live(args: argparse.Namespace, config_path: Sequence[Path], doc: dict[st
     timing = {r.mode: asdict(r) for r in results}
     try:
         (args.out / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
-        runs = [run_data_from_bag(Path(r.bag_dir), label=r.mode) for r in results]
+        runs = [_run_data(r) for r in results]
         return _report(runs, args.out, {"layout": "composed" if args.composed else "processes",
                                         "config": [str(c) for c in config_path],
                                         "stepping": "realtime" if args.realtime else "lockstep", "domain_id": domain,

@@ -94,6 +94,9 @@ class RunData:
     supervisor_reasons : list of str
         Why the launcher stopped the run as invalid (an intruder in the ROS graph, a joint without
         control too long); empty when it did not.
+    sim_final_t_s : float, optional
+        Time of the run's last state as the simulator reported it live to the launcher (``None``:
+        not known, e.g. a bag read on its own); the bag must hold every state up to it.
     """
 
     label: str
@@ -116,6 +119,7 @@ class RunData:
     bag_recovered: str = ""
     commands_beyond_limit: np.ndarray | None = None
     supervisor_reasons: list[str] = field(default_factory=list)
+    sim_final_t_s: float | None = None
 
     def __post_init__(self) -> None:
         self.validate()

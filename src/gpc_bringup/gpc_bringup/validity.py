@@ -82,12 +82,22 @@ def realtime_summary(run: RunData) -> dict[str, Any]:
     }
 
 
+def last_state_step(run: RunData) -> int:
+    """The step of the run's last state: the later of its last stamp and the simulator's final time as
+    the launcher received it live (:attr:`RunData.sim_final_t_s`)."""
+    candidates = [int(np.rint(float(np.max(run.t_s)) / run.dt_s))] if len(run.t_s) else []
+    if run.sim_final_t_s is not None:
+        candidates.append(int(np.rint(run.sim_final_t_s / run.dt_s)))
+    return max(candidates, default=-1)
+
+
 def missing_states(run: RunData) -> tuple[int, int]:
-    """``(missing, expected)``: states ``k dt`` from the first state's time to the last's, absent from ``run``."""
+    """``(missing, expected)``: states ``k dt`` from the first state's time to the run's last
+    (:func:`last_state_step`), absent from ``run``."""
     steps = np.unique(np.rint(np.asarray(run.t_s, dtype=float) / run.dt_s).astype(np.int64))
     if steps.size == 0:
         return 0, 0
-    expected = int(steps[-1] - steps[0]) + 1
+    expected = last_state_step(run) - int(steps[0]) + 1
     return expected - steps.size, expected
 
 
@@ -104,7 +114,8 @@ def judge_run(run: RunData, *, allow_short: bool = False) -> Verdict:
         reasons.append(f"its bag was recovered, not closed by the recorder ({run.bag_recovered}); data may be missing")
     missing, expected = missing_states(run)
     if missing > 0:
-        reasons.append(f"{missing} of its {expected} states (t = {float(np.min(run.t_s)):.3f} to {float(np.max(run.t_s)):.3f} s "
+        reasons.append(f"{missing} of its {expected} states (t = {float(np.min(run.t_s)):.3f} to "
+                       f"{last_state_step(run) * run.dt_s:.3f} s "
                        f"every {run.dt_s:g} s) are missing "
                        f"from {JOINT_STATES_TOPIC}: the recorder did not take them")
     rt = realtime_summary(run)
