@@ -113,7 +113,8 @@ def test_a_frozen_recorder_holds_the_loop_and_loses_nothing(tmp_path: Path, layo
 def test_without_pacing_the_same_freeze_loses_states_and_the_run_is_invalid(tmp_path: Path) -> None:
     code, text, _out = _run_with_frozen_recorder(tmp_path, 0)
     assert code == EXIT_RUN_INVALID, text
-    reasons = re.findall(r"^  - (.*)$", text[text.index("INVALID:"):], flags=re.M)
+    block = text[text.index("INVALID:"):].split("permitted by --allow-short:")[0]
+    reasons = re.findall(r"^  - (.*)$", block, flags=re.M)
     assert len(reasons) == 1 and re.fullmatch(
         r"nr: \d+ of its 8001 states \(t = 0\.000 to 8\.000 s every 0\.001 s\) are missing from /joint_states: "
         r"the recorder did not take them", reasons[0]), text

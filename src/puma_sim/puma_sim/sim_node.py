@@ -470,7 +470,7 @@ class PumaSimNode(Node):
                 return
             for _ in range(min(due, MAX_FREE_RUN_STEPS_PER_TICK)):
                 self._step_and_publish(now)
-                if st.finished:
+                if st.finished or self._held_by_recorder(now):
                     return
             return
         if now - self._last_publish_s >= self.republish_period:
