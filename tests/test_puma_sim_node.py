@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 import re
 import subprocess
+import sys
+from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
@@ -33,6 +35,7 @@ from rostest_utils import wait_until
 
 pytestmark = pytest.mark.ros
 
+BENCH_FLOOD = Path(__file__).resolve().parents[1] / "bench" / "bench_flood.py"
 DT = 0.01
 DT_NS = 10_000_000
 Q0 = np.array(load_table_ii().initial_rad)
@@ -393,6 +396,43 @@ def test_safety_layer_stops_the_arm_beyond_a_limit(rclpy_context, start_node, in
         assert abs(client.states[n][0][i] - target) < 1e-5
         applied = client.states[k_trip + 2][2]
         assert not np.allclose(applied, client.command(k_trip + 1, client.states[k_trip + 1][0]))
+    finally:
+        client.close()
+
+
+FLOOD_FINISH_WITHIN_S = 20.0
+"""Wall time from the flood's start by which the run must be over: about 4 s of work (a 0.5 s timeout,
+then 2.8 s of wall-clock-paced free-running); the rogue floods for up to 60 s, so a simulator whose
+watchdog waits for the flood to pass cannot meet it."""
+
+
+def test_watchdog_runs_through_a_command_flood(rclpy_context, start_node) -> None:
+    """A rogue floods ``/effort_commands`` while every joint falls silent: the timeouts still fire and the
+    loop still free-runs to its end.
+
+    The EventsExecutor serves timers in the queue its messages go through, so a watchdog on an executor
+    timer waited behind the flood (one CI run: no step for 30 s); the simulator's supervision thread does not.
+    """
+    n, fault_k = 300, 20
+    proc = start_node(sim_argv(n * DT, "-p", "command_timeout:=0.5", "-p", "hold_steps:=5",
+                               "-p", "max_uncontrolled_time:=0.5"))
+    client = SimClient(rclpy_context, answer=lambda k: JOINT_NAMES if k < fault_k else [])
+    try:
+        wait_until(lambda: len(client.unique_stamps()) > fault_k, 60.0, f"state {fault_k}", poll=client.spin)
+        rogue = start_node([sys.executable, str(BENCH_FLOOD), "rogue", "--topic", EFFORT_COMMANDS_TOPIC,
+                            "--max-count", "3000000", "--max-seconds", "60", "--wait-subscribers", "1"], "rogue")
+        wait_until(lambda: "rejected unknown_stamp" in proc.output, 30.0, "the flood to reach the simulator",
+                   poll=client.spin)
+        wait_until(lambda: not proc.alive(), FLOOD_FINISH_WITHIN_S,
+                   f"puma_sim to finish under the flood\n{proc.output[-3000:]}", poll=client.spin)
+        rogue.stop()
+        wait_until(lambda: client.diag.get(SimDiag.FINISHED) == "1", 10.0, "the final /diagnostics", poll=client.spin)
+        assert proc.proc.returncode == EXIT_RUN_INVALID, proc.output[-3000:]
+        d = client.diag
+        assert d[SimDiag.STEPS] == str(n)
+        assert all(d[SimDiag.per_joint(SimDiag.TIMEOUTS, j)] == "1" for j in JOINT_NAMES), d
+        assert int(d[SimDiag.REJECTED_TOTAL]) >= 1000, d
+        assert client.unique_stamps() == [k * DT_NS for k in range(n + 1)]
     finally:
         client.close()
 

@@ -24,6 +24,18 @@ def test_never_holds_before_the_first_report(pacer: RecorderPacer) -> None:
     assert "no progress report" in pacer.summary()
 
 
+def test_a_recorder_known_to_report_holds_from_state_0(pacer: RecorderPacer) -> None:
+    """A recorder starved from the start (behind a flood) has reported nothing: state k is k + 1 ahead of it."""
+    pacer.expect_reports(0.0)
+    assert pacer.lag_states(0) == 1
+    assert not pacer.hold(99 * DT_NS, 0.1)
+    assert pacer.hold(100 * DT_NS, 0.2)
+    pacer.progress(0, 0.5)
+    assert not pacer.hold(100 * DT_NS, 0.6)
+    pacer.expect_reports(0.7)  # after a report, no effect
+    assert pacer.recorded_ns == 0
+
+
 def test_holds_beyond_the_limit_and_releases_on_progress(pacer: RecorderPacer) -> None:
     pacer.progress(0, 0.0)
     assert not pacer.hold(100 * DT_NS, 0.1)

@@ -17,7 +17,8 @@ Thin node over :class:`gpc_msgs_py.bag.BagWriter`:
   That costs about four times the CPU per message, and in the 9-process experiment on 2 cores the
   recorder then fell behind and lost 56 % of ``/effort_commands``; so the default is ``false``:
   the EventsExecutor, nothing lost (60,006 of 60,006), and ``publish_time = log_time``;
-- progress: every :data:`~gpc_msgs_py.contract.RECORDER_PROGRESS_EVERY` ``/joint_states`` messages taken,
+- progress: every :data:`~gpc_msgs_py.contract.RECORDER_PROGRESS_EVERY` ``/joint_states`` messages taken
+  (and on the first one taken :data:`~gpc_msgs_py.contract.RECORDER_PROGRESS_PERIOD_S` after the last report),
   the stamp of the last one on :data:`~gpc_msgs_py.contract.RECORDER_PROGRESS_TOPIC`
   (builtin_interfaces/Time, read from the CDR header without deserialising); a lockstep simulator
   holds its loop while it is more than ``recorder_lag_limit`` states ahead (:mod:`puma_sim.recorder_pacing`),
@@ -57,7 +58,8 @@ from gpc_msgs_py.bag import BagError, BagWriteError, BagWriter
 from gpc_msgs_py.bag.qos import qos_to_dict
 from gpc_msgs_py.cdr import header_stamp_ns
 from gpc_msgs_py.contract import (
-    DIAGNOSTICS_TOPIC, EXIT_RUN_FAILED, JOINT_STATES_TOPIC, RECORDER_PROGRESS_EVERY, RECORDER_PROGRESS_TOPIC,
+    DIAGNOSTICS_TOPIC, EXIT_RUN_FAILED, JOINT_STATES_TOPIC, RECORDER_PROGRESS_EVERY, RECORDER_PROGRESS_PERIOD_S,
+    RECORDER_PROGRESS_TOPIC,
 )
 from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.node_runtime import ConfigError, check_overrides, declare_parameters, run_node
@@ -134,6 +136,7 @@ class McapRecorderNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS)
         self._progress_pub = self.create_publisher(Time, RECORDER_PROGRESS_TOPIC, STATUS_QOS)
         self._progress_msg = Time()
+        self._progress_at_s = time.monotonic()
         self._states_taken = 0
         self.add_on_set_parameters_callback(self._validate_params)
         self.add_post_set_parameters_callback(self._apply_params)
@@ -196,10 +199,13 @@ class McapRecorderNode(Node):
         return on_state
 
     def _state_taken(self, data: bytes) -> None:
-        """Count a ``/joint_states`` message taken; every RECORDER_PROGRESS_EVERY-th, publish its stamp."""
+        """Count a ``/joint_states`` message taken; every RECORDER_PROGRESS_EVERY-th (or the first
+        RECORDER_PROGRESS_PERIOD_S after the last report), publish its stamp."""
         self._states_taken += 1
-        if self._states_taken % RECORDER_PROGRESS_EVERY:
+        now_s = time.monotonic()
+        if self._states_taken % RECORDER_PROGRESS_EVERY and now_s - self._progress_at_s < RECORDER_PROGRESS_PERIOD_S:
             return
+        self._progress_at_s = now_s
         try:
             t_ns = header_stamp_ns(data)
         except MessageError:

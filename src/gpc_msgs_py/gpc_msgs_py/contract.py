@@ -54,6 +54,10 @@ simulator does not run more than ``recorder_lag_limit`` states ahead of it (:mod
 RECORDER_PROGRESS_EVERY: Final = 50
 """The recorder reports its progress every this many ``/joint_states`` messages taken."""
 
+RECORDER_PROGRESS_PERIOD_S: Final = 0.2
+"""... and on the first ``/joint_states`` message it takes this long (wall time) after its last report, so
+that a recorder taking states slowly (behind a flood) still shows that it moves."""
+
 STREAM_DEPTH: Final = 2000
 """History depth of the streams' QoS (:mod:`gpc_msgs_py.qos`): 2 s of 1 kHz samples (a few hundred kB per writer)."""
 

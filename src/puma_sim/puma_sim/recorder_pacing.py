@@ -9,7 +9,9 @@ therefore holds a step (with every command already in) while the state it would 
 ``limit_states`` ahead of the recorder's progress, as a bounded producer-consumer queue does.
 
 - Until the first progress arrives the loop is never held (no recorder in the run, or one that does not
-  report, such as ``ros2 bag record``).
+  report, such as ``ros2 bag record``), unless the recorder is known to report
+  (:meth:`RecorderPacer.expect_reports`): then its lag counts from before state 0, and a recorder starved
+  from the start holds the loop too.
 - A recorder that reports nothing new for ``stall_timeout_s`` of wall time while the loop is held is
   given up: the loop stops waiting for it (:attr:`RecorderPacer.gave_up` says why) and the run goes on;
   states the recorder then misses make the run invalid (``gpc_bringup.validity.missing_states``).
@@ -55,6 +57,16 @@ class RecorderPacer:
         """Why the pacer stopped waiting for the recorder (``None`` while it paces)."""
         self._held_since: float | None = None
         self._last_news_s = -math.inf
+
+    def expect_reports(self, now_s: float) -> None:
+        """The recorder is known to report (it publishes progress before state 0): count its lag from there.
+
+        Until its first report it has taken no state, so the state stamped ``k * dt_ns`` is ``k + 1``
+        states ahead of it.
+        """
+        if self.recorded_ns is None:
+            self.recorded_ns = -self.dt_ns
+            self._last_news_s = now_s
 
     def progress(self, recorded_ns: int, now_s: float) -> None:
         """Take a progress report: the recorder has taken the state stamped ``recorded_ns``."""

@@ -42,6 +42,13 @@ it, their commands go to the stepper as a received command would, and they are p
 other observers. The node then subscribes to no ``/effort_commands``. In realtime the loop sleeps until
 each step's deadline. Changes that other threads make (parameters, a trajectory, a reset) are queued
 with :meth:`PumaSimNode.call_in_loop` and applied between steps.
+
+On topics, the watchdog (command timeouts, free-running, re-publishing), the realtime tick and the 1 Hz
+diagnostics run on executor timers, so that commands already taken are handled before a timeout is
+judged. The EventsExecutor serves timers in the queue its messages go through, so a flood of
+``/effort_commands`` would starve them and stall the loop: a supervision thread does their work while
+the executor runs message callbacks but has not served its timers for ``TIMER_STARVED_S``. One lock
+serialises it with the executor's callbacks.
 """
 from __future__ import annotations
 
@@ -51,6 +58,7 @@ import queue
 import sys
 import threading
 import time
+import traceback
 from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
@@ -67,7 +75,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from gpc_msgs_py.contract import (
-    BASE_FRAME, CLOCK_TOPIC, DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, EXIT_OK, EXIT_RUN_INVALID, FLANGE_POSE_TOPIC,
+    BASE_FRAME, CLOCK_TOPIC, DIAGNOSTICS_TOPIC, EFFORT_COMMANDS_TOPIC, EXIT_OK, EXIT_RUN_FAILED, EXIT_RUN_INVALID, FLANGE_POSE_TOPIC,
     JOINT_NAMES, JOINT_STATES_TOPIC, RECORDER_NODE, RECORDER_PROGRESS_TOPIC, ROBOT_DESCRIPTION_TOPIC, SIM_RESET_SERVICE,
     SIM_STATUS_NAME, TRUE_JOINT_STATES_TOPIC, SimDiag, node_fqn,
 )
@@ -94,8 +102,11 @@ RESET_WAIT_S = 1.0
 """Wall time the reset service waits for the in-loop thread to take the reset."""
 CLOSE_ACK_TIMEOUT_S = 5.0
 """How long the simulator waits at the end for its subscribers to take the last states (within the launcher's grace)."""
-RECORDER_STALL_TIMEOUT_S = 10.0
-"""Lockstep: wall time without a progress report, while a step waits for the recorder, before the loop stops waiting for it."""
+RECORDER_STALL_TIMEOUT_S = 20.0
+"""Lockstep: wall time without a progress report, while a step waits for the recorder, before the loop stops
+waiting for it; below the launcher's ``--stall-timeout`` (30 s), which would stop a run held longer."""
+TIMER_STARVED_S = 0.5
+"""Topics: timers not served this long while message callbacks run are starved (a flood ahead of them)."""
 IN_LOOP_WAIT_S = 0.0005
 """In-loop lockstep: the loop's sleep while an attached controller has not answered."""
 
@@ -125,6 +136,9 @@ class PumaSimNode(Node):
         self._in_loop: list[InLoopController] = []
         self._observers: list[StateObserver] = []
         self._calls: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
+        self._lock = threading.RLock()
+        self._supervision_stop = threading.Event()
+        self._supervision: threading.Thread | None = None
         self.done = False
         self.exit_code = EXIT_OK
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -165,9 +179,13 @@ class PumaSimNode(Node):
 
         self._rt_timer = None
         if not self.in_loop:
-            # In-loop, run_loop does the watchdog's and the diagnostics timer's work on its own thread.
-            self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog, clock=self._steady)
-            self._diag_timer = self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
+            # In-loop, run_loop does this work on the loop's thread.
+            self._timers_ran_s = self._callback_s = self._diag_ran_s = self._now_s()
+            self._starved_logged = False
+            self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog_timer, clock=self._steady)
+            self._diag_timer = self.create_timer(1.0, self._on_diagnostics_timer, clock=self._steady)
+            self._supervision = threading.Thread(target=self._supervise, name="puma_sim_supervision", daemon=True)
+            self._supervision.start()
         self.get_logger().info(
             f"puma_sim ready: {self.stepping}, dt={self.sim.dt_s:g} s, {self.stepper.total_steps} steps, "
             f"{self.robot.name} from {'robot_description' if self.robot.urdf else 'model_file'}, "
@@ -407,7 +425,67 @@ class PumaSimNode(Node):
                 self.exit_code = EXIT_RUN_INVALID
             self._publish_diagnostics()
 
+    def _on_watchdog_timer(self) -> None:
+        with self._lock:
+            self._timers_ran_s = self._now_s()
+            self._on_watchdog()
+
+    def _on_diagnostics_timer(self) -> None:
+        with self._lock:
+            self._diag_ran_s = self._timers_ran_s = self._now_s()
+            self._publish_diagnostics()
+
+    def _on_realtime_tick(self) -> None:
+        with self._lock:
+            self._timers_ran_s = self._now_s()
+            self._realtime_steps()
+
+    def _supervise(self) -> None:
+        """Topics: while the executor's timers are starved (module docstring), do their work every
+        ``WATCHDOG_PERIOD_S`` until the node ends.
+
+        An exception ends the run (``EXIT_RUN_FAILED``) as it would on the executor's thread.
+        """
+        try:
+            while not self._supervision_stop.wait(WATCHDOG_PERIOD_S):
+                with self._lock:
+                    now = self._now_s()
+                    if now - self._timers_ran_s <= TIMER_STARVED_S or now - self._callback_s > TIMER_STARVED_S:
+                        continue  # the timers are served, or the executor is not running at all (blocked)
+                    if not self._starved_logged:
+                        self._starved_logged = True
+                        self.get_logger().warning(
+                            f"at t={self.sim.t_ns * 1e-9:.3f} s: the executor has served no timer for "
+                            f"{now - self._timers_ran_s:.2f} s while it takes messages (a flood?); the supervision "
+                            "thread runs the watchdog meanwhile")
+                    self._realtime_steps()
+                    self._on_watchdog()
+                    if now - self._diag_ran_s >= 1.0:
+                        self._diag_ran_s = now
+                        self._publish_diagnostics()
+        except Exception as exc:  # reported and turned into the exit code, never lost
+            self.get_logger().fatal(f"the supervision thread failed: {type(exc).__name__}: {exc}\n"
+                                    + traceback.format_exc())
+            self.exit_code = EXIT_RUN_FAILED
+            self.done = True
+
+    def _stop_supervision(self) -> None:
+        thread = self._supervision
+        if thread is not None and thread is not threading.current_thread():
+            self._supervision_stop.set()
+            thread.join()
+
+    def destroy_node(self) -> None:
+        """Stop the supervision thread, then destroy the node."""
+        self._stop_supervision()
+        super().destroy_node()
+
     def _on_command(self, msg: JointState) -> None:
+        self._callback_s = self._now_s()
+        with self._lock:
+            self._take_command(msg)
+
+    def _take_command(self, msg: JointState) -> None:
         st = self.stepper
         if self._finished_at is not None or not st.started:
             if not st.started:
@@ -443,6 +521,11 @@ class PumaSimNode(Node):
         return held
 
     def _on_recorder_progress(self, msg: Time) -> None:
+        self._callback_s = self._now_s()
+        with self._lock:
+            self._take_recorder_progress(msg)
+
+    def _take_recorder_progress(self, msg: Time) -> None:
         t_ns = msg.sec * 1_000_000_000 + msg.nanosec
         if t_ns > self.sim.t_ns:
             return  # no state of this run has that stamp yet: not a report of it
@@ -490,9 +573,11 @@ class PumaSimNode(Node):
         if now - self._gate_open_at < self.start_settle:
             return
         self.stepper.begin(now)
-        self._publish_state()
+        if self.stepper.lockstep and self._progress_sub.get_publisher_count() > 0:
+            self.pacer.expect_reports(now)
         if self.stepping == "realtime" and not self.in_loop:
             self._rt_timer = self.create_timer(self.sim.dt_s, self._on_realtime_tick, clock=self._steady)
+        self._publish_state()
 
     def _pacing_ready(self) -> bool:
         """Before state 0: the run's recorder, if it takes ``/joint_states``, is matched on its progress topic.
@@ -506,7 +591,7 @@ class PumaSimNode(Node):
                            for info in self.get_subscriptions_info_by_topic(JOINT_STATES_TOPIC))
         return not takes_states or self._progress_sub.get_publisher_count() > 0
 
-    def _on_realtime_tick(self) -> None:
+    def _realtime_steps(self) -> None:
         if self._finished_at is not None:
             return
         now = self._now_s()
@@ -565,7 +650,8 @@ class PumaSimNode(Node):
         if self.in_loop:
             self._calls.put(fn)
         else:
-            fn()
+            with self._lock:
+                fn()
 
     def _drain_calls(self) -> None:
         calls = self._calls
@@ -588,7 +674,7 @@ class PumaSimNode(Node):
     def run_loop(self, should_stop: Callable[[], bool] = lambda: False) -> None:
         """In-loop: run the experiment on the calling thread until :attr:`done` or ``should_stop()``.
 
-        Does what the watchdog and the realtime timer do with topics: the start gate, stepping
+        Does what the timers do with topics: the start gate, stepping
         (lockstep: as soon as every in-loop joint has answered; realtime: at each step's deadline),
         command timeouts, republishing, diagnostics every second, and the linger before ``done``.
         """
@@ -610,7 +696,7 @@ class PumaSimNode(Node):
                 time.sleep(WATCHDOG_PERIOD_S)
                 continue
             if not st.lockstep:
-                self._on_realtime_tick()
+                self._realtime_steps()
                 if self._finished_at is None:
                     wait = st.started_at_s + (st.step_index + 1) * dt - self._now_s()
                     if wait > 0.0:
