@@ -25,6 +25,7 @@ step (``SimDiag.SATURATION``, where it reports them).
 """
 from __future__ import annotations
 
+import re
 import signal
 from pathlib import Path
 from typing import Any
@@ -49,15 +50,16 @@ READOPT_TORQUE_JUMP_NM = 25.0
 SETTLED_TOL_RAD = 3e-11
 TRACK_MAX_RAD = {"nr": 6e-5, "rls": 2e-5}
 # how -> tracking error at the end of the 2 s run (mid-move): 6.3e-6 achieved after a restart (a fresh
-# run); 7e-6 .. 1.2e-5 after a reset, whose step depends on when the service call lands (800 + ~100)
+# run); 2e-6 .. 1.9e-5 after a reset at state 800
 MID_MOVE_TOL_RAD = {"kill_and_start": 7e-5, "reset_service": 2e-4}
-# (how, mode) -> max tracking error from 200 steps after the fault; achieved 6.3e-6, 2.1e-6 (restart:
-# a fresh run) and 8.8e-5 .. 1.5e-3, 8.8e-5 .. 5.6e-4 (reset: a set-point step back to the start while
-# the move runs on; the reset step depends on when the service call lands, and the RLS re-estimation
-# through that transient moves by a factor of 2 with rounding: offline, the compiled and the reference
-# controller give 6.2e-4 and 1.2e-3 rad on joint 2 for the same reset)
+# (how, mode) -> max tracking error from 200 steps after the restart or the reset: achieved 6.3e-6, 2.1e-6
+# (restart: a fresh run) and 3.3e-5, 5.9e-4 (reset: a set-point step back to the start while the move runs
+# on, counted from the step the simulator reports it took the reset; with the client ready before the
+# fault that is the fault step, 800). A later reset meets a faster reference: offline, resets at 860 /
+# 950 give 3.1e-4 / 1.7e-3 (nr) and 1.4e-3 / 2.0e-3 (rls) rad, so the bounds cover a reset landing up
+# to about 950 (nr) and 860 (rls)
 RECOVERY_TOL_RAD = {("kill_and_start", "nr"): 6e-5, ("kill_and_start", "rls"): 2e-5,
-                    ("reset_service", "nr"): 1.5e-2, ("reset_service", "rls"): 1.5e-3}
+                    ("reset_service", "nr"): 2e-3, ("reset_service", "rls"): 1.5e-3}
 
 
 def _tau_max_nm() -> np.ndarray:
@@ -277,8 +279,8 @@ def test_dead_trajectory_publisher_does_not_stop_tracking(start_node, observer: 
     print(f"MEASURED dead trajectory publisher {mode}: max tracking error {err:.2e} rad")
 
 
-# The reset lands at a wall-clock moment of the lockstep run: beside another live stack the N-R
-# recovery once reached 1.7e-2 rad (bound 1.5e-2, 1.5e-3 at most alone), so it runs alone.
+# The reset lands at a wall-clock moment of the lockstep run (the step the simulator reports); beside
+# another live stack the call can land later, on a faster reference, so the test runs alone.
 @pytest.mark.exclusive
 @pytest.mark.parametrize("mode", ["nr", "rls"])
 @pytest.mark.parametrize("how", ["kill_and_start", "reset_service"])
@@ -286,20 +288,27 @@ def test_simulator_restart_reinitialises_controllers(start_node, observer: Obser
     n, fault_k = 2000, 800
     params = write_params(tmp_path, mode, n * 1e-3)
     procs = start_stack(start_node, params, observer)
+    if how == "reset_service":
+        from std_srvs.srv import Trigger
+
+        # ready before the fault step: discovering the service after it would let the lockstep run go on
+        # by hundreds of steps, a later reset on a faster-moving reference (a larger recovery)
+        cli = observer.node.create_client(Trigger, "/puma_sim/reset")
+        wait_until(cli.service_is_ready, 20.0, "the reset service", observer.spin)
     observer.wait_step(fault_k)
     if how == "kill_and_start":
         procs["sim"].proc.send_signal(signal.SIGKILL)
         procs["sim"].proc.wait(10)
         sim = start_node(sim_argv(params), "puma_sim_restarted", extra_env=RESPAWN_ENV)
         end_k = n
+        recovered_from_k = 0
     else:
-        from std_srvs.srv import Trigger
-
-        cli = observer.node.create_client(Trigger, "/puma_sim/reset")
-        wait_until(cli.service_is_ready, 20.0, "the reset service", observer.spin)
         fut = cli.call_async(Trigger.Request())
         wait_until(fut.done, 20.0, "the reset answer", observer.spin)
-        assert fut.result().success
+        assert fut.result().success, fut.result().message
+        reset_at = re.search(r"at step (\d+)", fut.result().message)
+        assert reset_at, fut.result().message
+        recovered_from_k = int(reset_at.group(1))
         sim, end_k = procs["sim"], n
     assert finish(sim, observer, end_k) == 0, sim.output[-2000:]
     ks, q, tau = observer.arrays()
@@ -308,7 +317,7 @@ def test_simulator_restart_reinitialises_controllers(start_node, observer: Obser
     assert_commands_within_limits(observer)
     sat = {j: observer.sim_diag.get(SimDiag.per_joint(SimDiag.SATURATION, j)) for j in CONTROLLED}
     err_end = np.abs(observer.tracking_error(end_k))
-    after = [k for k in ks if k > (fault_k if how == "reset_service" else 0) + 200]
+    after = [k for k in ks if k > recovered_from_k + 200]
     err_after = np.max(np.abs([observer.tracking_error(k) for k in after[::20]]))
     # RLS mode re-estimates through the reset transient (the coupling torques of the other joints
     # included) without bursting because paper.yaml bounds trace(P) (rls.trace_max)
@@ -319,5 +328,5 @@ def test_simulator_restart_reinitialises_controllers(start_node, observer: Obser
     if how == "kill_and_start":
         wait_until(lambda: all(observer.ctrl_diag.get(j, {}).get("resets") == "1" for j in CONTROLLED), 5.0,
                    f"controllers to report the restart: {observer.ctrl_diag}", observer.spin)
-    print(f"MEASURED sim {how} {mode}: final error {err_end}, max error 200+ steps after {err_after:.2e} rad, "
+    print(f"MEASURED sim {how} {mode}: fault at state {fault_k}, recovery counted from state {recovered_from_k}, final error {err_end}, max error 200+ steps after {err_after:.2e} rad, "
           f"peak |tau| {tau_peak} N m, saturated steps {sat}")
