@@ -44,7 +44,10 @@ class OutageRun:
     safety_trip: object  # puma_sim.safety.SafetyTrip or None
 
 
-def run_outage(victim: str, mode: str = "nr", overrides: dict | None = None) -> OutageRun:
+def run_outage(victim: str, mode: str = "nr", overrides: dict | None = None, lost: bool = False) -> OutageRun:
+    """The outage of ``victim``'s controller from KILL_S to RESTART_S: killed and restarted fresh, or with
+    ``lost`` alive throughout, answering every state while its commands are lost on the way (a flood
+    evicting them), so that the simulator holds and brakes the joint under a controller that runs on."""
     params = load_experiment(PAPER, {"/gpc/*": overrides} if overrides else None)
     sim = build_simulator(params.sim)
     reference = build_reference(params.trajectory)
@@ -73,13 +76,15 @@ def run_outage(victim: str, mode: str = "nr", overrides: dict | None = None) -> 
         q_m, qd_m = sim.measured()
         q[k] = q_m
         for i, j in enumerate(joints):
-            if i == v and kill_k <= k < restart_k:
+            if i == v and kill_k <= k < restart_k and not lost:
                 continue
-            if i == v and k == restart_k:
+            if i == v and k == restart_k and not lost:
                 loops[i] = fresh(i)
             answer = loops[i].step(stamp, float(q_m[i]), float(qd_m[i]), float(sim.last_tau_applied_nm[i]))
-            if i == v and k == restart_k:
+            if i == v and answer.catch_up is not None and (k == restart_k or lost):
                 catch = answer.catch_up
+            if i == v and kill_k <= k < restart_k:
+                continue  # lost: computed, never applied
             u_cmd[k, i] = answer.u_nm
             assert stepper.offer([j], [answer.u_nm], stamp, now).kind is None
         if not stepper.ready():  # the silent joint: the wall clock runs until its timeout starts
@@ -124,14 +129,37 @@ def test_restarted_controller_catches_up_without_overshoot_or_saturation(victim:
     np.testing.assert_allclose(run.q[end:, i], run.q_ref[end:, i], atol=1e-6)
 
 
+@pytest.mark.parametrize("mode", ["nr", "rls"])
+def test_a_controller_whose_commands_are_lost_does_not_wind_up(mode: str) -> None:
+    """Joint 3's controller runs on through the outage while the simulator holds, then brakes the joint:
+    it takes the applied torque as its input, so when its commands arrive again it rejoins the reference
+    as a restarted controller does (no saturation, the same overshoot bound). Integrating its own
+    unapplied commands instead, it had wound up to its torque limit (21.3 N m on the light joint 6 in a
+    flood run), and the first command applied again was that."""
+    run = run_outage("joint3", mode, lost=True)
+    i = JOINT_NAMES.index("joint3")
+    gap, over = overshoot(run, i)
+    assert abs(gap) > 0.05, f"the outage left a gap of only {gap} rad: the test shows nothing"
+    assert run.catch_up is not None
+    assert over <= OVERSHOOT_MAX_FRACTION * abs(gap), f"overshoot {over:.3g} rad on a gap of {gap:.3g} rad"
+    peak = np.nanmax(np.abs(run.u_cmd[run.restart_k:]), axis=0)
+    assert np.all(peak < 0.9 * run.u_limit), f"commanded |u| peaks {peak} N m vs limits {run.u_limit}"
+    assert np.all(run.saturation_counts == 0)
+    assert run.safety_trip is None
+    end = run.restart_k + 3000
+    np.testing.assert_allclose(run.q[end:, i], run.q_ref[end:, i], atol=1e-6)
+
+
 def test_without_catch_up_the_restart_is_bang_bang() -> None:
-    """The fault is real: with the catch-up disabled (threshold 10 rad) the same restart drives joints 3
-    and 2 to their torque limits and joint 3 beyond its velocity limit, and the simulator's safety layer
-    stops the arm (before the safety layer existed it overshot by 0.086 rad on the 0.126 rad gap)."""
+    """The fault is real: with the catch-up disabled (threshold 10 rad) the same restart drives joint 3 to
+    its torque limit and beyond its velocity limit, and the simulator's safety layer stops the arm (before
+    the safety layer existed it overshot by 0.086 rad on the 0.126 rad gap). Joint 2 reached its limit
+    too while the controllers wound up against the safety layer's brake; they no longer do (they take
+    the applied torque as their input), and it peaks at about 0.93 of it."""
     run = run_outage("joint3", overrides={"catchup.threshold": 10.0})
     assert run.catch_up is None
     peak = np.nanmax(np.abs(run.u_cmd[run.restart_k:]), axis=0)
-    assert np.all(peak[1:3] >= 0.9999 * run.u_limit[1:3]), f"peaks {peak} N m, limits {run.u_limit}"  # on the barrier
+    assert peak[2] >= 0.9999 * run.u_limit[2], f"peaks {peak} N m, limits {run.u_limit}"  # on the barrier
     assert run.safety_trip is not None and "joint3 velocity" in run.safety_trip.reason
 
 

@@ -409,6 +409,27 @@ class JointGPC:
         if y_rad is not None:
             self._start(float(y_rad))
 
+    def take_applied_input(self, u_applied_nm: float) -> None:
+        """Take ``u_applied_nm`` as the input the plant received over the last step, in place of ``last_u_nm``.
+
+        When the plant was driven by another torque than the last command (a held or braked joint, a late
+        command held over), the histories are corrected so that the last increment is the applied one:
+        ``u(t-1)`` becomes the applied torque (clipped to ``[u_min, u_max]``) and the newest filtered
+        increment ``du_f(t-1)`` (``du`` through ``1/T``) changes by the same amount. The next move is
+        then relative to what the plant got, and the predictor and the RLS regressor (eq. 14) see the
+        real input: the GPC's integral action does not wind up while it does not drive the joint.
+        Nothing changes when the applied torque is the last command (bitwise). Before the first
+        sample it does nothing.
+        """
+        if not self._started:
+            return
+        u = min(max(float(u_applied_nm), self._u_min), self._u_max)
+        delta = u - self.last_u_nm
+        if delta == 0.0:
+            return
+        self._duf[0] += delta
+        self.last_u_nm = u
+
     def _start(self, y: float) -> None:
         # at rest y is constant, so y_f = y / T(1)
         self._yf = np.full(self._n_yf, y / self._t_sum)

@@ -279,6 +279,7 @@ class GPCNode(Node):
             level, message = DiagnosticStatus.OK, "ok"
         values = {
             "node": self._fqn, "mode": cfg.mode, "steps": loop.steps, "repeats": loop.repeats, "resets": loop.resets,
+            "overridden": loop.overridden,
             "catch_ups": loop.catch_ups, "catching_up": "yes" if loop.catch_up is not None else "no",
             "fallbacks": loop.fallbacks, "rejected": self._rejections.total, "unanswered": self._unanswered,
             "last_solve_time_us": f"{self._last_solve_us:.1f}", "last_iterations": self._last_iterations,

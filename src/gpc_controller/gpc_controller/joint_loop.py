@@ -10,6 +10,14 @@ state, so the two engines are equal by construction. For each state ``(t, y, qdo
    ``MAX_MISSED_STEPS`` states missed since the last one answered (its histories no longer describe
    consecutive samples, so they restart, estimate kept), or a reset the
    caller announces (:meth:`JointLoop.announce_reset`);
+   otherwise, when the state's effort (the torque applied over the step that led to it) differs from
+   the command that answered the previous state, the plant was driven by another torque (the
+   simulator held or braked the joint, or held a late command): the controller takes the applied
+   torque as its past input (:meth:`~gpc_controller.controller.JointGPC.take_applied_input`), so that
+   it does not wind up while it does not drive the joint; after more than ``MAX_OVERRIDDEN_STEPS``
+   such states in a row it restarts its histories at the applied torque and plans a catch-up from the
+   measured state at every further one, so that whenever its commands are applied again it rejoins
+   its reference as a restarted controller does;
 3. builds the reference window ``y_r(t + j dt)``, ``j = 0..N2``, from the trajectory sampled at the
    controller's own ``dt``; when the joint starts (or restarts, or resets, or receives a new
    trajectory) farther than ``catchup.threshold`` from its reference, a smooth **catch-up** is blended
@@ -35,6 +43,8 @@ from gpc_msgs_py.trajectory import ReferenceTrajectory
 NS_PER_S = 1_000_000_000
 MAX_MISSED_STEPS = 10
 """More states than this missed between two answered ones restart the histories (module docstring)."""
+MAX_OVERRIDDEN_STEPS = 10
+"""More states than this in a row driven by another torque than the command restart the histories (module docstring)."""
 _PLAN_GRID = 257
 _PLAN_GROWTH = 1.1
 _PLAN_MAX_ROUNDS = 200
@@ -211,6 +221,10 @@ class JointLoop:
         self.steps = 0
         self.repeats = 0
         self.resets = 0
+        self.overridden = 0
+        """States whose effort was not the previous command (the past input corrected to the applied one)."""
+        self._overridden_run = 0
+        self._override_planned = False
         self.catch_ups = 0
         self.fallbacks = 0
 
@@ -292,7 +306,21 @@ class JointLoop:
             gpc.reset(y_rad, self.last_u_nm)
             reset = (f"position jumped {y_rad - self._last_y:+.4g} rad in one step (second difference > "
                      f"reset_jump={self.reset_jump_rad:g} rad): simulator reset, histories restarted")
-        if reset is not None or last < 0:
+        override_restart = False
+        if (reset is None and last >= 0 and stamp_ns - last == self.dt_ns and effort_nm is not None
+                and math.isfinite(effort_nm) and effort_nm != self.last_u_nm):
+            self.overridden += 1
+            self._overridden_run += 1
+            if self._overridden_run > MAX_OVERRIDDEN_STEPS:
+                gpc.reset(y_rad, effort_nm)
+                override_restart = True
+            else:
+                gpc.take_applied_input(effort_nm)
+            self.last_u_nm = gpc.last_u_nm
+        else:
+            self._overridden_run = 0
+            self._override_planned = False
+        if reset is not None or last < 0 or override_restart:
             self._last_dy = 0.0
         else:
             self._last_dy = y_rad - self._last_y
@@ -303,10 +331,16 @@ class JointLoop:
         N1, N2 = cfg.N1, cfg.N2
         yr = traj.sample_positions_shared(self._column, stamp_ns - dt_ns, dt_ns, N2 + 1)  # y_r(t + j dt), j = 0..N2
         planned: CatchUp | None = None
-        if reset is not None or last < 0 or self._new_reference:
+        if reset is not None or last < 0 or self._new_reference or override_restart:
             self._new_reference = False
             planned = self._plan(traj, stamp_ns, y_rad, velocity_rad_s, float(yr[0]))
             self._catch = planned
+            if override_restart and planned is not None:
+                if self._override_planned:
+                    planned = None  # re-planned while still overridden: reported (and counted) once per episode
+                self._override_planned = True
+            if planned is not None:
+                self.catch_ups += 1
             if planned is not None and last < 0 and effort_nm is not None and math.isfinite(effort_nm):
                 gpc.reset(y_rad, effort_nm)
         catch = self._catch
@@ -331,5 +365,4 @@ class JointLoop:
             return None
         _p, rv, ra = traj.state_at_ns(stamp_ns)
         v0 = v if v is not None and math.isfinite(v) else 0.0
-        self.catch_ups += 1
         return CatchUp.plan(stamp_ns, gap, v0 - float(rv[self._column]), -float(ra[self._column]), lim, self.dt_ns)
