@@ -10,7 +10,7 @@ joint with a negative stamp), so that only the *load* can change the result. The
   command timeout the simulator announces (all of them when none is announced: lockstep is
   deterministic whatever the load). A flood beyond what a node can reject evicts real messages from
   its KEEP_LAST queue, and then the command-timeout policy (hold, brake) applies: from there on the
-  arm must not run away (within FLOOD_DEVIATION_BOUND_RAD of the clean run), and every
+  arm must not run away (a joint within the clean run's range of it plus FLOOD_DEVIATION_MARGIN_RAD), and every
   timeout counted must have been announced on ``/diagnostics`` — the figures are printed;
 - keep the simulator's peak RSS (``VmHWM``) below :data:`SIM_RSS_BOUND_MB`;
 - leave a bag that ``rosbags`` reads, with the right counts on the topics not flooded, and the
@@ -49,10 +49,13 @@ buffered without bound (300,000 messages of ~150 B serialized, more as Python ob
 far past this."""
 MAX_ROGUE_MESSAGES = 300_000
 MAX_ROGUE_SECONDS = 60.0
-FLOOD_DEVIATION_BOUND_RAD = 0.1
-"""When a flood does cost commands, the largest departure from the clean run on any joint: about 2x
-the worst measured (0 .. 0.048 rad under the effort flood, 1e-6 .. 5.4e-3 rad under the state flood,
-README "Flood"), whatever the step of the first timeout."""
+FLOOD_DEVIATION_MARGIN_RAD = 0.005
+"""When a flood does cost commands, a joint is held (``hold_steps``), braked where it was, re-adopted and
+brought back to its reference by a catch-up: it stays where the clean run goes, so its departure from
+the clean run is at most the clean run's own range of that joint plus this margin (the hold's travel
+at the run's <= 0.18 rad/s, the brake's settling, a catch-up's overshoot). Measured: departures up to
+the range itself (a joint braked for the whole run), never beyond it. Controllers that wound up while
+braked went 0.010 .. 0.021 rad beyond it on every joint (0.09 rad on joint 6, whose range is 0.072)."""
 MIN_REJECTED = 1000
 """The flood must visibly reach the receivers while they step, else the test proves nothing."""
 RECORDER_LOSS_MAX_FRACTION = 0.01
@@ -165,7 +168,8 @@ def test_flood_does_not_stall_or_corrupt_lockstep(topic: str, domain: int, tmp_p
     np.testing.assert_array_equal(bag["q"][first][exact], q_clean[exact],
                                   err_msg=f"states up to the first timeout (step {k_first})")
     per_joint = np.max(np.abs(bag["q"][first] - q_clean), axis=0)
-    assert np.all(per_joint <= FLOOD_DEVIATION_BOUND_RAD), per_joint
+    clean_range = np.ptp(offline.q_rad, axis=0)
+    assert np.all(per_joint <= clean_range + FLOOD_DEVIATION_MARGIN_RAD), (per_joint, clean_range)
 
     # 2. memory: the simulator's peak RSS stays bounded.
     sim_mb = run.peak_rss_kb["/puma_sim"] / 1024
