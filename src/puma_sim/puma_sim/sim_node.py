@@ -573,11 +573,11 @@ class PumaSimNode(Node):
         if now - self._gate_open_at < self.start_settle:
             return
         self.stepper.begin(now)
-        if self.stepper.lockstep and self._progress_sub.get_publisher_count() > 0:
+        if self.stepper.lockstep and self._progress_sub.get_publisher_count() > 0 and self._recorder_takes_states():
             self.pacer.expect_reports(now)
+        self._publish_state()
         if self.stepping == "realtime" and not self.in_loop:
             self._rt_timer = self.create_timer(self.sim.dt_s, self._on_realtime_tick, clock=self._steady)
-        self._publish_state()
 
     def _pacing_ready(self) -> bool:
         """Before state 0: the run's recorder, if it takes ``/joint_states``, is matched on its progress topic.
@@ -587,9 +587,12 @@ class PumaSimNode(Node):
         """
         if not self.stepper.lockstep or self.pacer.limit_states == 0:
             return True
-        takes_states = any(node_fqn(info.node_namespace, info.node_name) == RECORDER_NODE
-                           for info in self.get_subscriptions_info_by_topic(JOINT_STATES_TOPIC))
-        return not takes_states or self._progress_sub.get_publisher_count() > 0
+        return not self._recorder_takes_states() or self._progress_sub.get_publisher_count() > 0
+
+    def _recorder_takes_states(self) -> bool:
+        """The run's recorder subscribes to ``/joint_states`` (only then does it report progress)."""
+        return any(node_fqn(info.node_namespace, info.node_name) == RECORDER_NODE
+                   for info in self.get_subscriptions_info_by_topic(JOINT_STATES_TOPIC))
 
     def _realtime_steps(self) -> None:
         if self._finished_at is not None:
