@@ -4,6 +4,9 @@ Prints one JSON object; per mode, over ``--duration`` simulated seconds (default
 
 - ``stepping_rtf``: simulated time over the wall time of the engine's loop (``RunData.wall_time_s``),
   measured in this process after a 0.1 s warm-up run (imports done, compiled kernels loaded);
+  ``per_joint_stepping_rtf``: the same run with the six controllers stepped one by one
+  (``run_offline(fused=False)``, the reference path of :class:`gpc_controller.arm_loop.ArmLoop`),
+  measured right after it, and ``fused_over_per_joint`` their ratio;
 - ``run_cpu_rtf``: the same over the CPU time of that :func:`run_offline` call (set-up included), less
   disturbed than wall time by other load on a shared machine;
 - ``e2e_rtf``: simulated time over the wall time of the whole command
@@ -43,7 +46,10 @@ def _config(config: str | Path | None) -> Path:
 
 
 def stepping(mode: str, duration_s: float, config: str | Path | None = None) -> dict[str, float]:
-    """Stepping RTF of :func:`gpc_bringup.offline.run_offline` in this process (after a warm-up run)."""
+    """Stepping RTF of :func:`gpc_bringup.offline.run_offline` in this process (after a warm-up run),
+    fused and then per joint."""
+    import inspect
+
     from gpc_bringup.offline import run_offline
 
     cfg = _config(config)
@@ -54,8 +60,14 @@ def stepping(mode: str, duration_s: float, config: str | Path | None = None) -> 
     sim_s = float(run.t_s[-1] - run.t_s[0])
     wall = float(run.wall_time_s)  # type: ignore[attr-defined]
     steps = run.t_s.size - 1
-    return {"sim_time_s": sim_s, "steps": steps, "stepping_wall_s": wall, "stepping_rtf": sim_s / wall,
-            "stepping_us_per_step": wall / steps * 1e6, "run_cpu_s": cpu, "run_cpu_rtf": sim_s / cpu}
+    out = {"sim_time_s": sim_s, "steps": steps, "stepping_wall_s": wall, "stepping_rtf": sim_s / wall,
+           "stepping_us_per_step": wall / steps * 1e6, "run_cpu_s": cpu, "run_cpu_rtf": sim_s / cpu}
+    if "fused" in inspect.signature(run_offline).parameters:  # a baseline tree may predate the fused path
+        ref = run_offline(cfg, mode, duration_s=duration_s, fused=False)
+        ref_wall = float(ref.wall_time_s)  # type: ignore[attr-defined]
+        out.update(per_joint_stepping_rtf=sim_s / ref_wall, per_joint_us_per_step=ref_wall / steps * 1e6,
+                   fused_over_per_joint=ref_wall / wall)
+    return out
 
 
 def end_to_end(mode: str, duration_s: float, config: str | Path | None = None,

@@ -91,6 +91,31 @@ def test_grid_cached_windows_equal_direct_sampling(dt_ns: int, offset_ns: int, c
             got[:] = np.nan  # the caller owns the array: the cache must be unaffected
 
 
+@pytest.mark.parametrize("dt_ns, offset_ns", [(1_000_000, 0), (700_000, 123)])
+def test_positions_grid_rows_are_the_sampled_windows(dt_ns: int, offset_ns: int) -> None:
+    """Every joint's row, before the start, across segments and into the final hold, bitwise."""
+    rng = np.random.default_rng(11)
+    times = np.round(np.r_[0.0, np.cumsum(rng.uniform(0.05, 0.8, 6))], 9)
+    p, v, a = rng.normal(size=(3, times.size, 3))
+    tr = ReferenceTrajectory.from_knots(["a", "b", "c"], START_NS, times, p, v, a)
+    count = int(times[-1] * 1e9 // dt_ns) + 400
+    t_first = START_NS - 100 * dt_ns + offset_ns
+    grid = tr.positions_grid(t_first, dt_ns, count)
+    assert grid.shape == (3, count) and grid.flags.c_contiguous
+    for j in range(3):
+        for m in (0, 1, 99, 100, 101, count // 2, count - 30):
+            np.testing.assert_array_equal(grid[j, m:m + 21], tr.sample_positions(j, t_first + (m - 1) * dt_ns, dt_ns, 21))
+    single = ReferenceTrajectory.from_knots(["a"], 0, [0.0], [[0.7]], [[0.0]], [[0.0]])
+    np.testing.assert_array_equal(single.positions_grid(0, dt_ns, 5), np.full((1, 5), 0.7))
+
+
+@pytest.mark.parametrize("dt_ns, count, match", [(0, 5, "dt_ns=0 must be > 0"), (1_000_000, 0, "count=0")])
+def test_positions_grid_refuses_a_bad_grid(dt_ns: int, count: int, match: str) -> None:
+    single = ReferenceTrajectory.from_knots(["a"], 0, [0.0], [[0.7]], [[0.0]], [[0.0]])
+    with pytest.raises(ValueError, match=match):
+        single.positions_grid(0, dt_ns, count)
+
+
 def test_message_round_trip_is_exact() -> None:
     rng = np.random.default_rng(3)
     times = np.round(np.cumsum(rng.uniform(0.01, 0.5, 9)), 9)

@@ -32,10 +32,6 @@ from gpc_msgs_py.status import STATUS_FIELDS
 from gpc_msgs_py.trajectory import ReferenceTrajectory
 
 
-_STATUS_BLOCK_STATES = 1024
-"""States whose controller status values are gathered before they are stored in the status array."""
-
-
 class OfflineError(ValueError):
     """The experiment cannot be set up offline (bad parameters, bad sweep file)."""
 
@@ -129,6 +125,7 @@ def run_offline(
     label: str | None = None,
     reset_at_step: int | None = None,
     reset_estimator: bool = False,
+    fused: bool = True,
 ) -> RunData:
     """Run the experiment of ``config_path`` in ``mode`` offline and return its :class:`RunData`.
 
@@ -141,7 +138,12 @@ def run_offline(
     controller is told of the reset (:meth:`~gpc_controller.joint_loop.JointLoop.announce_reset`): it
     restarts its histories from the new state and catches up with its reference, keeping its estimate
     unless ``reset_estimator`` (what a stamp going back, i.e. a restarted simulator, does).
+
+    The controllers step through one :class:`~gpc_controller.arm_loop.ArmLoop`: ``fused`` (default)
+    takes its compiled six-joint path where a state allows it, bitwise the per-joint path's results
+    (``fused=False``) but for the solve times, which are then the kernel's own.
     """
+    from gpc_controller.arm_loop import STATUS_COLUMNS, ArmLoop
     from gpc_controller.parameters import joint_loop_from_parameters
     from puma_sim.safety import SafetyLayer
 
@@ -164,17 +166,12 @@ def run_offline(
     qd = np.zeros((n_steps + 1, n))
     tau = np.zeros((n_steps + 1, n))
     q_true = np.zeros((n_steps + 1, n)) if sim.measurement is not None else None
-    # status[k, i] = (J, iterations, converged, solve_time_us, u, du, fallback, reference, error) of
-    # joint i at state k; gathered in a list and stored a block of states at a time.
-    status = np.zeros((n_steps, n, 9))
-    values: list[float] = []
-    block = _STATUS_BLOCK_STATES * n * 9
-    filled = 0
-    cmd = np.zeros(n)
+    # status[k, i] = STATUS_COLUMNS (J, iterations, converged, solve_time_us, u, du, fallback, reference,
+    # error) of joint i at state k
+    status = np.zeros((n_steps, n, len(STATUS_COLUMNS)))
     if reset_at_step is not None and not 0 <= reset_at_step <= n_steps:
         raise OfflineError(f"reset_at_step={reset_at_step} must be within the run's steps 0..{n_steps}")
-    loops = list(zip(range(n), controllers))
-    extend = values.extend
+    arm = ArmLoop(controllers, fused=fused)
     wall0 = time.perf_counter()
     for k in range(n_steps + 1):
         if k == reset_at_step:
@@ -183,8 +180,7 @@ def run_offline(
         stamp = sim.t_ns
         q_m, qd_m = sim.measured()
         if k == reset_at_step:
-            for ctrl in controllers:
-                ctrl.announce_reset(estimator=reset_estimator)
+            arm.announce_reset(estimator=reset_estimator)
         t_ns[k] = stamp
         q[k] = q_m
         qd[k] = qd_m
@@ -193,21 +189,8 @@ def run_offline(
         if k == n_steps:
             tau[k] = tau[k - 1] if k else 0.0
             break
-        ys, vs, efforts = q_m.tolist(), qd_m.tolist(), sim.last_tau_applied_nm.tolist()
-        for i, ctrl in loops:
-            answer = ctrl.step(stamp, ys[i], vs[i], efforts[i])
-            step = answer.result
-            u = step.u_nm
-            cmd[i] = u
-            extend((step.J, step.iterations, step.converged, step.solve_time_us, u, step.du_nm, step.fallback,
-                    answer.reference_rad, answer.error_rad))
-        if len(values) == block:
-            status[filled:filled + _STATUS_BLOCK_STATES] = np.fromiter(values, float, block).reshape(-1, n, 9)
-            filled += _STATUS_BLOCK_STATES
-            values.clear()
+        cmd = arm.step(stamp, q_m, qd_m, sim.last_tau_applied_nm, status[k])
         tau[k] = safety.step(sim, cmd)
-    if values:
-        status[filled:] = np.fromiter(values, float, len(values)).reshape(-1, n, 9)
     wall_s = time.perf_counter() - wall0
     t_s = t_ns * 1e-9
     q_ref = np.zeros_like(q)

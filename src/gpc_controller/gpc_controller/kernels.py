@@ -27,9 +27,12 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 
 import numpy as np
-from numba import njit
+from numba import config as numba_config
+from numba import njit, types
+from numba.extending import intrinsic
 
 # NR_PAR layout (floats) and NR_IPAR layout (ints) of nr_solve; built by NewtonRaphson.
 P_UMIN, P_UMAX, P_S, P_S2, P_EPSB, P_EPS, P_FLOOR, P_MARGIN, P_INNER = 0, 1, 2, 3, 4, 5, 6, 7, 8
@@ -49,6 +52,34 @@ MATVEC_FLOATS_NU = 3  # as gpc_controller.minimizers: above it Q U is one BLAS p
 
 
 # ---------------------------------------------------------------------------------- helpers
+CLOCK_MONOTONIC = 1
+"""Linux's clock id of ``time.perf_counter`` and ``time.monotonic``."""
+
+
+@intrinsic
+def _monotonic_ns_intrinsic(typingctx):  # type: ignore[no-untyped-def]
+    """``clock_gettime(CLOCK_MONOTONIC)`` in ns, called by name (a cached kernel may not hold a ctypes pointer)."""
+    from llvmlite import ir
+    from numba.core import cgutils
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        i64 = ir.IntType(64)
+        timespec = ir.LiteralStructType([i64, i64])
+        fnty = ir.FunctionType(ir.IntType(32), [ir.IntType(32), timespec.as_pointer()])
+        clock_gettime = cgutils.get_or_insert_function(builder.module, fnty, "clock_gettime")
+        ts = cgutils.alloca_once(builder, timespec)
+        builder.call(clock_gettime, [ir.Constant(ir.IntType(32), CLOCK_MONOTONIC), ts])
+        sec = builder.load(cgutils.gep_inbounds(builder, ts, 0, 0))
+        nsec = builder.load(cgutils.gep_inbounds(builder, ts, 0, 1))
+        return builder.add(builder.mul(sec, ir.Constant(i64, 1_000_000_000)), nsec)
+
+    return types.int64(), codegen
+
+
+monotonic_ns = time.perf_counter_ns if numba_config.DISABLE_JIT else _monotonic_ns_intrinsic
+"""The monotonic clock in ns inside a kernel (``time.perf_counter_ns`` when the kernels run as Python)."""
+
+
 @njit(cache=True)
 def _pymin(x: np.ndarray, n: int) -> float:
     """Python's ``min`` of a list (a NaN entry compares False, as there)."""
@@ -1225,4 +1256,7 @@ def warm() -> None:
 
 if __name__ == "__main__":  # pragma: no cover - the setup script's cache warm-up
     if "--warm" in sys.argv[1:]:
+        from gpc_controller import arm_loop
+
         warm()
+        arm_loop.warm()

@@ -425,6 +425,34 @@ class ReferenceTrajectory:
         """
         return self._sample(joint_index, t0_ns, dt_ns, count)[0]
 
+    def positions_grid(self, t_first_ns: int, dt_ns: int, count: int) -> np.ndarray:
+        """Reference positions of every joint at ``t_first + m*dt``, ``m = 0..count-1``.
+
+        Row ``i`` holds what :meth:`sample_positions` gives for joint ``i`` at those times (bitwise: the
+        same evaluation per sample), so that several controllers on one time grid read their
+        windows from one array.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_joints, count)
+            A new C-contiguous array owned by the caller.
+
+        Raises
+        ------
+        TrajectoryError
+            ``dt_ns`` is not positive or ``count`` is less than 1.
+        """
+        if dt_ns <= 0 or count < 1:
+            raise TrajectoryError(f"dt_ns={dt_ns} must be > 0 and count={count} >= 1")
+        out = np.empty((self.n_joints, count))
+        if self._t_ns.size == 1:
+            out[:] = self._p[:, -1:]
+            return out
+        rel0 = int(t_first_ns) - self.start_time_ns - int(dt_ns)
+        for i in range(self.n_joints):
+            out[i] = self._window(i, rel0, int(dt_ns), int(count))
+        return out
+
     def _sample(self, joint_index: int, t0_ns: int, dt_ns: int, count: int) -> tuple[np.ndarray, bool]:
         """:meth:`sample_positions`'s values, and whether the array is a view of a grid block."""
         p = self._p[joint_index]
