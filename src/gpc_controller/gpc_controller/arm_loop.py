@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import ctypes
 import math
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from numba import carray, farray, njit, types
@@ -83,10 +83,10 @@ def _i64_pointer(typingctx, address):  # type: ignore[no-untyped-def]
 
 
 if numba_config.DISABLE_JIT:
-    def _f64_pointer(address: int):  # type: ignore[no-redef]
+    def _f64_pointer(address: int) -> Any:  # type: ignore[misc]
         return ctypes.cast(int(address), ctypes.POINTER(ctypes.c_double))
 
-    def _i64_pointer(address: int):  # type: ignore[no-redef]
+    def _i64_pointer(address: int) -> Any:  # type: ignore[misc]
         return ctypes.cast(int(address), ctypes.POINTER(ctypes.c_int64))
 
 

@@ -182,8 +182,9 @@ class PumaSimNode(Node):
             # In-loop, run_loop does this work on the loop's thread.
             self._timers_ran_s = self._callback_s = self._diag_ran_s = self._now_s()
             self._starved_logged = False
-            self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog_timer, clock=self._steady)
-            self._diag_timer = self.create_timer(1.0, self._on_diagnostics_timer, clock=self._steady)
+            self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._timer_callback(self._on_watchdog),
+                                               clock=self._steady)
+            self._diag_timer = self.create_timer(1.0, self._timer_callback(self._publish_diagnostics), clock=self._steady)
             self._supervision = threading.Thread(target=self._supervise, name="puma_sim_supervision", daemon=True)
             self._supervision.start()
         self.get_logger().info(
@@ -361,6 +362,7 @@ class PumaSimNode(Node):
                                 values=[KeyValue(key=k, value=v) for k, v in values])
 
     def _publish_diagnostics(self, extra: list[DiagnosticStatus] | None = None) -> None:
+        self._diag_ran_s = self._now_s()
         msg = DiagnosticArray()
         sec, nsec = divmod(self.sim.t_ns, 1_000_000_000)
         msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
@@ -425,20 +427,14 @@ class PumaSimNode(Node):
                 self.exit_code = EXIT_RUN_INVALID
             self._publish_diagnostics()
 
-    def _on_watchdog_timer(self) -> None:
-        with self._lock:
-            self._timers_ran_s = self._now_s()
-            self._on_watchdog()
+    def _timer_callback(self, work: Callable[[], None]) -> Callable[[], None]:
+        """An executor timer's callback: ``work`` under the node's lock, noting that the timers are served."""
+        def callback() -> None:
+            with self._lock:
+                self._timers_ran_s = self._now_s()
+                work()
 
-    def _on_diagnostics_timer(self) -> None:
-        with self._lock:
-            self._diag_ran_s = self._timers_ran_s = self._now_s()
-            self._publish_diagnostics()
-
-    def _on_realtime_tick(self) -> None:
-        with self._lock:
-            self._timers_ran_s = self._now_s()
-            self._realtime_steps()
+        return callback
 
     def _supervise(self) -> None:
         """Topics: while the executor's timers are starved (module docstring), do their work every
@@ -458,10 +454,10 @@ class PumaSimNode(Node):
                             f"at t={self.sim.t_ns * 1e-9:.3f} s: the executor has served no timer for "
                             f"{now - self._timers_ran_s:.2f} s while it takes messages (a flood?); the supervision "
                             "thread runs the watchdog meanwhile")
-                    self._realtime_steps()
+                    if self._rt_timer is not None:
+                        self._realtime_steps()
                     self._on_watchdog()
                     if now - self._diag_ran_s >= 1.0:
-                        self._diag_ran_s = now
                         self._publish_diagnostics()
         except Exception as exc:  # reported and turned into the exit code, never lost
             self.get_logger().fatal(f"the supervision thread failed: {type(exc).__name__}: {exc}\n"
@@ -564,7 +560,8 @@ class PumaSimNode(Node):
         for topic, count in self.gate:
             if self.count_subscribers(topic) < count:
                 return
-        if not self._pacing_ready():
+        pace_from_start = self._pacing_from_start()
+        if pace_from_start is None:
             return
         if self._gate_open_at is None:
             self._gate_open_at = now
@@ -573,21 +570,27 @@ class PumaSimNode(Node):
         if now - self._gate_open_at < self.start_settle:
             return
         self.stepper.begin(now)
-        if self.stepper.lockstep and self._progress_sub.get_publisher_count() > 0 and self._recorder_takes_states():
+        if pace_from_start:
             self.pacer.expect_reports(now)
         self._publish_state()
         if self.stepping == "realtime" and not self.in_loop:
-            self._rt_timer = self.create_timer(self.sim.dt_s, self._on_realtime_tick, clock=self._steady)
+            self._rt_timer = self.create_timer(self.sim.dt_s, self._timer_callback(self._realtime_steps),
+                                               clock=self._steady)
 
-    def _pacing_ready(self) -> bool:
-        """Before state 0: the run's recorder, if it takes ``/joint_states``, is matched on its progress topic.
+    def _pacing_from_start(self) -> bool | None:
+        """Before state 0: whether the recorder's reports pace the run from state 0; ``None``: wait.
 
-        Its reports then reach the loop from the first states on, so a recorder starved right at the
-        start paces the run too.
+        A lockstep run whose recorder takes ``/joint_states`` waits (with pacing on) until the recorder
+        is matched on its progress topic; its reports then reach the loop from the first states on, so
+        a recorder starved right at the start paces the run too.
         """
-        if not self.stepper.lockstep or self.pacer.limit_states == 0:
-            return True
-        return not self._recorder_takes_states() or self._progress_sub.get_publisher_count() > 0
+        if not self.stepper.lockstep:
+            return False
+        takes_states = self._recorder_takes_states()
+        matched = self._progress_sub.get_publisher_count() > 0
+        if takes_states and not matched and self.pacer.limit_states != 0:
+            return None
+        return takes_states and matched
 
     def _recorder_takes_states(self) -> bool:
         """The run's recorder subscribes to ``/joint_states`` (only then does it report progress)."""
