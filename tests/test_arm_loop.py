@@ -21,6 +21,7 @@ import pytest
 
 from gpc_bringup.offline import build_reference, build_simulator, load_experiment, run_offline
 from gpc_controller.arm_loop import STATUS_COLUMNS, ArmLoop
+from gpc_controller.errors import GPCError
 from gpc_controller.joint_loop import MAX_OVERRIDDEN_STEPS
 from gpc_controller.parameters import joint_loop_from_parameters
 from gpc_msgs_py.contract import JOINT_NAMES
@@ -140,6 +141,23 @@ def test_a_loop_that_cannot_be_fused_steps_per_joint() -> None:
         sim.step(arm.step(sim.t_ns, q, qd, sim.last_tau_applied_nm, status))
     assert arm.fused_steps == 0
     assert all(loop.steps == 50 for loop in arm.loops)
+
+
+@pytest.mark.parametrize("y, effort, status, match", [
+    (np.zeros(5), np.zeros(6), np.zeros((6, 9)), r"y \(5,\).*must be \(6,\) each"),
+    (np.zeros(6), np.zeros(7), np.zeros((6, 9)), r"effort \(7,\)"),
+    (np.zeros(6), np.zeros(6), np.zeros((6, 8)), r"status \(6, 8\).*status \(6, 9\) for 6 joints"),
+])
+def test_an_arm_state_of_the_wrong_shape_is_refused(y, effort, status, match) -> None:
+    arm, sim, _reference = _arm("nr", True)
+    q, qd = sim.measured()
+    ok = np.zeros((6, 9))
+    for _ in range(3):  # the joints are fused from the second state on
+        sim.step(arm.step(sim.t_ns, q, qd, sim.last_tau_applied_nm, ok))
+        q, qd = sim.measured()
+    with pytest.raises(GPCError, match=match):
+        arm.step(sim.t_ns, y, np.zeros(6), effort, status)
+    assert arm.loops[0].steps == 3  # nothing was stepped
 
 
 @pytest.mark.skipif(INTERPRETED, reason="already the interpreted run")

@@ -29,6 +29,7 @@ from numba.extending import intrinsic
 
 from gpc_controller import kernels
 from gpc_controller.controller import QUIET_STEPS
+from gpc_controller.errors import GPCError
 from gpc_controller.joint_loop import JointLoop
 from gpc_msgs_py.trajectory import ReferenceTrajectory
 
@@ -275,15 +276,27 @@ class ArmLoop:
         ``y_rad``, ``velocity_rad_s`` and ``effort_nm`` hold one value per joint (float64).
         ``status[i]`` holds :data:`STATUS_COLUMNS` for joint ``i``; NaN in every column for a repeated
         stamp (the held command is returned).
+
+        Raises
+        ------
+        GPCError
+            An array of another shape than one value per joint (``status``: joints x 9); and what
+            :meth:`JointLoop.step` raises.
         """
         u = self._u
         n_taken = 0
+        shape = (len(self._loops),)
+        if y_rad.shape != shape or velocity_rad_s.shape != shape or effort_nm.shape != shape \
+                or status.shape != (shape[0], len(STATUS_COLUMNS)):
+            raise GPCError(f"arm state of shapes y {y_rad.shape}, velocity {velocity_rad_s.shape}, effort "
+                           f"{effort_nm.shape}, status {status.shape}: must be ({shape[0]},) each and status "
+                           f"({shape[0]}, {len(STATUS_COLUMNS)}) for {shape[0]} joints")
         if self._fused_joints:
             self._check_fused()
             if self._fused_joints and self._window_covers(stamp_ns):
-                n_taken = fused_steps(stamp_ns, y_rad, effort_nm, self._active, self._fst, self._ist,
-                                            self._window, (stamp_ns - self._window_t0_ns) // self._window_dt_ns,
-                                            self._addr, self._dims, u, status, self._taken)
+                n_taken = fused_steps(stamp_ns, y_rad, effort_nm, self._active, self._fst, self._ist, self._window,
+                                      (stamp_ns - self._window_t0_ns) // self._window_dt_ns, self._addr, self._dims,
+                                      u, status, self._taken)
         self.fused_steps += n_taken
         if n_taken < len(self._loops):
             self._step_per_joint(stamp_ns, y_rad, velocity_rad_s, effort_nm, status, n_taken > 0)
