@@ -4,12 +4,13 @@
 per joint, as its :class:`~gpc_controller.joint_loop.JointLoop` objects would one after the other
 (the reference path, ``fused=False``). Its fused path steps, in one compiled call
 (:func:`fused_steps`), every joint whose state needs none of the per-state logic of
-:meth:`JointLoop.step <gpc_controller.joint_loop.JointLoop.step>`: a controller with a fixed model
-(the N-R mode), on the arm's time grid, no repeated stamp, no reset, no missed state, no catch-up in
-progress, no pending reconfiguration and the last command applied. For such a state ``JointLoop.step``
-reduces to the history update, the reference window ``y_r(t + j dt)``, ``j = 0..N2``, and
-:func:`~gpc_controller.kernels.fixed_step_packed` on the controller's own arrays; the kernel does
-exactly that, so the results are bitwise those of the reference path
+:meth:`JointLoop.step <gpc_controller.joint_loop.JointLoop.step>`: a compiled controller in the N-R
+mode with its fixed model or in the RLS mode, on the arm's time grid, no repeated stamp, no reset, no
+missed state, no catch-up in progress, no pending reconfiguration, the last command applied and, in
+the RLS mode, no quiet model to precompute. For such a state ``JointLoop.step`` reduces to the history
+update, the reference window ``y_r(t + j dt)``, ``j = 0..N2``, and the compiled calls of
+:meth:`JointGPC.step <gpc_controller.controller.JointGPC.step>` on the controller's own arrays; the
+kernel makes exactly those calls, so the results are bitwise those of the reference path
 (``tests/test_arm_loop.py``). Any other state of a joint goes through ``JointLoop.step``.
 
 While a joint is fused its per-state scalars (last stamp, position, increment and command, step

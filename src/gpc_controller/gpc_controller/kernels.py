@@ -15,7 +15,9 @@ equations; the tests (``tests/test_kernels.py``) check them against each other o
 - :func:`fixed_step` and :func:`adaptive_step`: one whole :meth:`~gpc_controller.controller.JointGPC.step`
   on preallocated state arrays (filtering by 1/T, estimate, prediction, minimisation, history shift);
   their ``*_packed`` forms take the per-configuration constants as one float and one int vector
-  (:func:`pack_fixed`, :func:`pack_adaptive`), which is how the controller calls them.
+  (:func:`pack_fixed`, :func:`pack_adaptive`), which is how the controller calls them;
+- :data:`monotonic_ns`: the monotonic clock inside a kernel (the fused arm step of
+  :mod:`gpc_controller.arm_loop` times each joint's solve with it).
 
 Same operations in the same order as the references, so results agree bitwise except where a
 reference calls LAPACK (the Cholesky of eq. 10, the LU of N-R for ``Nu > 3``): there a plain loop
