@@ -218,6 +218,13 @@ def fused_steps(stamp_ns: int, y: np.ndarray, effort: np.ndarray, active: np.nda
     return n_taken
 
 
+def _per_state_work(loop: JointLoop) -> bool:
+    """The loop's next state needs :meth:`JointLoop.step`: a reconfiguration, an announced reset or a
+    new trajectory is pending, or a catch-up is in progress."""
+    return (loop._pending is not None or loop._announced is not None or loop._new_reference
+            or loop._catch is not None)
+
+
 class ArmLoop:
     """Step the :class:`JointLoop` of each joint on one arm state (see the module docstring).
 
@@ -328,11 +335,9 @@ class ArmLoop:
     # -- the hand-over between JointLoop and the fused arrays ----------------------------------
     def _check_fused(self) -> None:
         """Hand back to :meth:`JointLoop.step` every fused joint whose loop has per-state work pending."""
-        traj = self._traj
         for i in list(self._fused_joints):
             loop = self._loops[i]
-            if (loop._pending is not None or loop._announced is not None or loop._new_reference
-                    or loop._catch is not None or loop._traj is not traj):
+            if _per_state_work(loop) or loop._traj is not self._traj:
                 self._leave(i)
 
     def _window_covers(self, stamp_ns: int) -> bool:
@@ -352,8 +357,7 @@ class ArmLoop:
     def _fusable(self, loop: JointLoop) -> bool:
         gpc = loop.gpc
         traj = loop._traj
-        if (traj is None or loop._pending is not None or loop._announced is not None or loop._new_reference
-                or loop._catch is not None or loop.last_stamp_ns < 0 or not gpc.compiled or not gpc._started
+        if (traj is None or _per_state_work(loop) or loop.last_stamp_ns < 0 or not gpc.compiled or not gpc._started
                 or (gpc._adaptive and not gpc._rls_mode)):
             return False
         if self._traj is None:
