@@ -43,11 +43,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from proc_sampler import ProcSampler
 
+from gpc_controller.parameters import PARAMETERS as GPC_PARAMETERS
 from gpc_msgs_py.contract import JOINT_NAMES
 from gpc_msgs_py.executables import resolve_executable, share_file
 
 ROOT = Path(__file__).resolve().parents[1]
 DT_S = 0.001
+STATUS_EVERY: int = GPC_PARAMETERS["status_every"].default
+"""The controllers' default status_every, which the ceiling's stand-ins use."""
 STEADY_MARGIN = 0.15
 _FINISHED = re.compile(r"\[(?:INFO|WARN|WARNING)\] \[(\d+\.\d+)\] \[(?:[\w.]*\.)?puma_sim\]: finished (\d+) steps")
 
@@ -157,7 +160,7 @@ def realtime_composed(exe: Path, out: Path, mode: str, duration: float, config: 
     }
 
 
-def ceiling(duration: float, status_every: int = 1) -> dict[str, Any]:
+def ceiling(duration: float, status_every: int = STATUS_EVERY) -> dict[str, Any]:
     """The stand-in nodes (no work) in separate processes: their RTF, RSS and CPU per thread."""
     from gpc_bringup.supervisor import reserve_domain
 
@@ -232,7 +235,7 @@ def main() -> int:
     p.add_argument("--config", type=Path, default=None)
     p.add_argument("--out", type=Path, default=None, help="work directory (default: a temporary one)")
     p.add_argument("--ceiling-status-every", type=int, default=0,
-                   help="also run the ceiling with one aggregated status per N states (0 = not)")
+                   help="also run the ceiling with one status per N states (0 = not), for an A/B against one per state")
     p.add_argument("--ceiling-rounds", type=int, default=1,
                    help="with --ceiling-status-every: A/B rounds (per-step status, then every N), in turn")
     p.add_argument("--no-cold", action="store_true", help="skip the cold start-up run")
@@ -252,10 +255,10 @@ def main() -> int:
         result["ceiling"] = ceiling(args.duration)
         if args.ceiling_status_every:
             result["ceiling_status_every"] = ceiling(args.duration, args.ceiling_status_every)
-            rounds = [{"status_every_1": result["ceiling"], f"status_every_{args.ceiling_status_every}":
+            rounds = [{"status_every_1": ceiling(args.duration, 1), f"status_every_{args.ceiling_status_every}":
                        result["ceiling_status_every"]}]
             for _ in range(args.ceiling_rounds - 1):
-                rounds.append({"status_every_1": ceiling(args.duration),
+                rounds.append({"status_every_1": ceiling(args.duration, 1),
                                f"status_every_{args.ceiling_status_every}": ceiling(args.duration, args.ceiling_status_every)})
             result["ceiling_status_ab"] = [
                 {k: {"rtf": round(v["rtf"], 4), "cpu_us_per_step": v["cpu_us_per_step"].get("all_processes_us"),

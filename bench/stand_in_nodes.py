@@ -4,7 +4,7 @@ The ceiling of the separate-process layout: what rclpy and DDS alone cost for th
 stack exchanges. One role per process, like the main job::
 
     python bench/stand_in_nodes.py sim --steps 10000 [--clock-every 10] [--pose-every 10]
-    python bench/stand_in_nodes.py controller joint1 [--status-every 1]
+    python bench/stand_in_nodes.py controller joint1 [--status-every N]
     python bench/stand_in_nodes.py recorder | trajectory | state_publisher
 
 - ``sim`` (``/puma_sim``): ``/robot_description`` latched once; per step one ``JointState`` of the six
@@ -16,8 +16,8 @@ stack exchanges. One role per process, like the main job::
   one JSON line: ``{"steps", "sim_time_s", "stepping_wall_s", "rtf"}``.
 - ``controller <joint>`` (``/gpc/<joint>``): answers each state with one ``JointState`` on
   ``/effort_commands`` (stamped with the state's stamp) and one status ``JointState`` on
-  ``/gpc/<joint>/status`` (the controller's layout with totals, θ̂ of 4; with ``--status-every N``
-  one per N states); takes ``/reference_trajectory``; ``/diagnostics`` at 1 Hz. Like the real nodes,
+  ``/gpc/<joint>/status`` (the controller's layout: one per ``--status-every`` states, default the
+  controllers' ``status_every``, each with the rows of its steps, θ̂ of 4); takes ``/reference_trajectory``; ``/diagnostics`` at 1 Hz. Like the real nodes,
   the simulator and controller stand-ins publish serialized messages (``gpc_msgs_py.cdr``).
 - ``trajectory`` (``/trajectory_publisher``): one ``JointTrajectory`` on ``/reference_trajectory``, latched.
 - ``state_publisher`` (``/robot_state_publisher``): takes ``/joint_states`` serialised and
@@ -279,8 +279,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=10_000)
     p.add_argument("--clock-every", type=int, default=10)
     p.add_argument("--pose-every", type=int, default=10)
-    p.add_argument("--status-every", type=int, default=1, help="statuses per this many steps (the controllers' status_every)")
+    p.add_argument("--status-every", type=int, default=None,
+                   help="one status per this many steps (default: the controllers' status_every)")
     a = p.parse_args(own)
+    if a.status_every is None:
+        from gpc_controller.parameters import PARAMETERS as GPC_PARAMETERS  # imports numba: only when needed
+
+        a.status_every = int(GPC_PARAMETERS["status_every"].default)
     sim_time = ["-p", "use_sim_time:=true"] if a.role != "recorder" else []
     args = [sys.argv[0], "--ros-args", *sim_time, *ros_args[1:]]
     factories = {

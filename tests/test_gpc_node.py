@@ -168,8 +168,9 @@ def test_holds_set_point_answers_repeats_and_switches_mode(rclpy_context, start_
             assert h.set("mode", ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="rls")).successful
         v += u / INERTIA * DT
         q += v * DT
-    wait_until(lambda: len(h.status) >= 1400, 10.0, "status messages", h.spin)
-    st = [decode_status(m) for m in h.status]
+    wait_until(lambda: sum(decode_status(m).covered.steps for m in h.status) >= 1400, 10.0, "status messages",
+               h.spin)
+    st = [row for m in h.status for row in decode_status(m).each_step]
     modes = [s.mode for s in st]
     assert modes[0] == "nr" and modes[-1] == "rls"
     assert all(s.iterations > 0 for s in st if s.mode == "nr")

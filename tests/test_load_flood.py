@@ -35,6 +35,7 @@ from bench_flood import run_stack
 from gpc_bringup.offline import load_experiment, run_offline
 from gpc_bringup.supervisor import reserve_domain
 from gpc_msgs_py.contract import EXIT_RUN_INVALID, JOINT_NAMES
+from gpc_msgs_py.status import decode_status
 
 # A rogue floods as fast as it can: what the receivers drain depends on the CPU they get, so the test runs
 # alone (scripts/test), not beside another live stack on the suite's other worker.
@@ -91,8 +92,7 @@ def read_bag(bag: Path) -> dict:
                         timeout_events.append(diag[st.name])
             elif conn.topic.endswith("/status") and conn.topic.startswith("/gpc/"):
                 msg = reader.deserialize(raw, conn.msgtype)
-                status_stamps.setdefault(conn.topic, []).append(
-                    msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+                status_stamps.setdefault(conn.topic, []).extend(row.stamp_ns for row in decode_status(msg).each_step)
     return {"counts": counts, "stamps_ns": np.asarray(stamps), "q": np.asarray(q), "rogue_states": rogue_states,
             "diag": diag, "status_stamps": status_stamps, "timeout_events": timeout_events}
 
@@ -184,7 +184,7 @@ def test_flood_does_not_stall_or_corrupt_lockstep(topic: str, domain: int, tmp_p
     assert 0 <= counts["/clock"] - clock_expected <= missing, (counts, clock_expected, missing)  # /clock is not flooded
     for joint in JOINT_NAMES:
         st = np.asarray(bag["status_stamps"][f"/gpc/{joint}/status"])
-        # One status per state stepped through the core, in order: states 0..N-1 (and N if it arrived
+        # One status row per state stepped through the core, in order: states 0..N-1 (and N if it arrived
         # before the stop). A controller whose reader queue the flood overran misses some states
         # (they are the ones the simulator timed out); before the first timeout none is missing.
         assert np.all(np.diff(st) > 0), joint

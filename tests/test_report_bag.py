@@ -6,6 +6,7 @@ record -s mcap`` lays it out); messages are serialised by rclpy, as the live nod
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 import subprocess
 import sys
 from pathlib import Path
@@ -64,8 +65,9 @@ def expected_arrays() -> dict[str, np.ndarray]:
     return {"t_ns": t_ns, "q": q, "qd": qd, "cmd": cmd, "applied": applied}
 
 
-def write_bag(path: Path, mode: str = "nr", status_every: int | None = None) -> Path:
-    """The synthetic run's bag; ``status_every`` set: the status aggregated as StatusAggregator(status_every) sends it."""
+def write_bag(path: Path, mode: str = "nr", status_every: int | None = None, step_rows: bool = True) -> Path:
+    """The synthetic run's bag; ``status_every`` set: the status aggregated as StatusAggregator(status_every)
+    sends it, without its step rows if not ``step_rows`` (the layout that carried only the totals)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -102,7 +104,8 @@ def write_bag(path: Path, mode: str = "nr", status_every: int | None = None) -> 
                 out = agg.flush()
             if out is not None:
                 # a copy: the aggregator reuses its message
-                msgs.append((status_topic(joint), t + 2000, encode_status(decode_status(out))))
+                sent = decode_status(out)
+                msgs.append((status_topic(joint), t + 2000, encode_status(sent if step_rows else replace(sent, rows=()))))
     types = {t: TOPIC_TYPES[t] for t in (JOINT_STATES_TOPIC, TRUE_JOINT_STATES_TOPIC, EFFORT_COMMANDS_TOPIC,
                                          REFERENCE_TRAJECTORY_TOPIC, *(status_topic(j) for j in JOINT_NAMES))}
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
@@ -166,12 +169,26 @@ def test_round_trip_status(bag: Path) -> None:
         assert st["converged"].sum() == N - 2 and np.all(st["mode"] == 0.0)
 
 
-@pytest.mark.parametrize("every", [1, 10])
-def test_aggregated_status_gives_the_per_step_statistics(bag: Path, tmp_path: Path, every: int) -> None:
+@pytest.mark.parametrize("every", [2, 10, 7])
+def test_status_every_n_loses_no_step(bag: Path, tmp_path: Path, every: int) -> None:
     from gpc_bringup.metrics import processing_time_ms, solver_statistics
 
     per_step = run_data_from_bag(bag)
-    agg = run_data_from_bag(write_bag(tmp_path / f"run_every{every}", status_every=every))
+    batched = run_data_from_bag(write_bag(tmp_path / f"run_every{every}", status_every=every))
+    for joint in JOINT_NAMES:
+        assert batched.status[joint].keys() == per_step.status[joint].keys()
+        for field, values in per_step.status[joint].items():
+            np.testing.assert_array_equal(batched.status[joint][field], values, err_msg=f"{joint} {field}")
+    assert solver_statistics(batched) == solver_statistics(per_step)
+    assert processing_time_ms(batched) == processing_time_ms(per_step)
+
+
+@pytest.mark.parametrize("every", [1, 10])
+def test_totals_without_step_rows_give_the_per_step_statistics(bag: Path, tmp_path: Path, every: int) -> None:
+    from gpc_bringup.metrics import processing_time_ms, solver_statistics
+
+    per_step = run_data_from_bag(bag)
+    agg = run_data_from_bag(write_bag(tmp_path / f"run_every{every}", status_every=every, step_rows=False))
     for joint in JOINT_NAMES:
         st = agg.status[joint]
         assert st["t_s"].size == -(-(N - 1) // every) and st["steps"].sum() == N - 1
@@ -182,6 +199,7 @@ def test_aggregated_status_gives_the_per_step_statistics(bag: Path, tmp_path: Pa
             assert s1[key][name] == s0[key][name], (key, name)
         for name in ("iterations_mean", "converged_pct", "solve_time_mean_us", "solve_time_total_ms"):
             np.testing.assert_allclose(s1[key][name], s0[key][name], rtol=1e-13)
+        assert np.isnan(s1[key]["solve_time_p99_us"]) == (every > 1)
     np.testing.assert_allclose(processing_time_ms(agg), processing_time_ms(per_step), rtol=1e-13)
 
 

@@ -1,5 +1,7 @@
-"""StatusAggregator: one status message per `every` steps whose totals keep the per-step statistics exact."""
+"""StatusAggregator: one status message per `every` steps that carries every step it covers, and its totals."""
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -86,16 +88,25 @@ def test_every_n_aggregates_exactly(every: int, serialized: bool) -> None:
         assert st.totals.iterations_max == max(c[3] for c in chunk)
         assert st.totals.not_converged == sum(not c[4] for c in chunk)
         assert st.totals.fallbacks == sum(c[11] for c in chunk)
+        assert len(st.rows) == (st.totals.steps if st.totals.steps > 1 else 0)
     assert start == 95
+    assert [replace(row, totals=None) for st in out for row in st.each_step] == [
+        ControllerStatus(*c[:12], tuple(c[12])) for c in steps]
     total_steps = sum(s.totals.steps for s in out)
     np.testing.assert_allclose(sum(s.totals.solve_time_us_sum for s in out) / total_steps,
                                np.mean([c[5] for c in steps]), rtol=1e-12)
 
 
-def test_round_trip_of_both_layouts_and_old_layout_decodes() -> None:
+def test_round_trip_of_every_layout_and_old_layout_decodes() -> None:
     totals = StatusTotals(10, 1234.5, 400.0, 37, 9, 2, 1)
     st = ControllerStatus(3_000_000, "nr", 1.5, 2, True, 12.0, -3.0, 0.1, 0.2, 1e-4, 5.0, False, (0.5, -1.0), totals)
     assert decode_status(encode_status(st)) == st
+    rows = tuple(ControllerStatus(*c[:12], tuple(c[12])) for c in random_steps(3))
+    row_totals = StatusTotals(3, sum(r.solve_time_us for r in rows), max(r.solve_time_us for r in rows),
+                              sum(r.iterations for r in rows), max(r.iterations for r in rows),
+                              sum(not r.converged for r in rows), sum(r.fallback for r in rows))
+    with_rows = replace(rows[-1], totals=row_totals, rows=rows)
+    assert decode_status(encode_status(with_rows)) == with_rows
     old = ControllerStatus(3_000_000, "rls", 1.5, 0, False, 12.0, -3.0, 0.1, 0.2, 1e-4, 5.0, True, (0.5,))
     msg = encode_status(old)
     assert list(msg.name) == [*STATUS_FIELDS, "theta.0"]
@@ -117,3 +128,59 @@ def test_bad_mode_and_bad_steps() -> None:
     values = [0.0] * len(STATUS_FIELDS) + [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     with pytest.raises(MessageError, match="steps=0.0 must be a whole number >= 1"):
         decode_status(make_joint_state(names, 0, position=values))
+
+
+def test_serialized_is_the_message_and_rows_follow_theta_and_mode_changes() -> None:
+    steps = random_steps(9)
+    steps[4] = (*steps[4][:12], (1.0, 2.0))  # a reconfiguration mid-message: θ̂ of 2
+    steps[6] = (steps[6][0], "rls", *steps[6][2:])
+    plain, serialized = StatusAggregator(9), StatusAggregator(9, serialized=True)
+    for args in steps[:-1]:
+        assert plain.add(*args) is None and serialized.add(*args) is None
+    msg, data = plain.add(*steps[-1]), serialized.add(*steps[-1])
+    assert isinstance(data, bytes)
+    back = deserialize_message(data, JointState)
+    assert list(back.name) == list(msg.name) and list(back.position) == list(msg.position)
+    assert back.header.stamp == msg.header.stamp and not back.velocity and not back.effort
+    st = decode_status(msg)
+    assert st.rows == tuple(ControllerStatus(*c[:12], tuple(c[12])) for c in steps)
+    assert [r.mode for r in st.rows].count("rls") == 1 and len(st.rows[4].theta) == 2
+
+
+def _message_with_rows() -> JointState:
+    agg = StatusAggregator(3)
+    for args in random_steps(2):
+        agg.add(*args)
+    out = agg.add(*random_steps(3)[2])
+    assert isinstance(out, JointState)
+    return out
+
+
+def _altered(name: str | None = None, value: float | None = None, drop_last_row: bool = False) -> JointState:
+    msg = _message_with_rows()
+    names, values = list(msg.name), list(msg.position)
+    if drop_last_row:
+        k = names.index("step.2.stamp_offset_ns")
+        names, values = names[:k], values[:k]
+    if name is not None:
+        values[names.index(name)] = value
+    return make_joint_state(names, 3_000_000, position=values)
+
+
+@pytest.mark.parametrize(("msg", "match"), [
+    (lambda: _altered(drop_last_row=True), "2 step rows for steps=3"),
+    (lambda: _altered("step.1.stamp_offset_ns", -1.0), r"step.1.stamp_offset_ns=-1.0 must be a whole number of ns"),
+    (lambda: _altered("step.0.stamp_offset_ns", 0.5), r"step.0.stamp_offset_ns=0.5 must be"),
+    (lambda: _altered("step.2.mode", 7.0), "status row 2 mode code 7.0 is not one of"),
+    (lambda: make_joint_state([*_message_with_rows().name[:-1], "step.2.extra"], 0,
+                              position=list(_message_with_rows().position)), "not the start of step row"),
+], ids=["missing row", "negative offset", "fractional offset", "bad mode", "foreign name"])
+def test_bad_step_rows_are_refused(msg: object, match: str) -> None:
+    with pytest.raises(MessageError, match=match):
+        decode_status(msg())  # type: ignore[operator]
+
+
+def test_rows_without_totals_are_not_encoded() -> None:
+    row = ControllerStatus(1, "nr", 0, 0, True, 1, 0, 0, 0, 0, 0, False, ())
+    with pytest.raises(MessageError, match="1 step rows needs their totals"):
+        encode_status(replace(row, rows=(row,)))

@@ -28,7 +28,7 @@ DEFINITIONS: Final[dict[str, str]] = {
     "ee_rms_error_mm": "sqrt(mean over the run of |p(q_k) - p(q_ref_k)|^2), mm.",
     "ee_max_error_mm": "max over the run of |p(q_k) - p(q_ref_k)|, mm.",
     "processing_time_ms": "Table IV: sum of the controllers' solve_time_us over all joints and steps / 1000, ms "
-                          "(from the status totals solve_time_us_sum where a message covers several steps).",
+                          "(from the status totals solve_time_us_sum where a status row covers several steps).",
     "track_rms_motion_rad": "sqrt(mean of (q_ref - q)^2) over samples with t <= move_end_s, rad.",
     "track_max_motion_rad": "max |q_ref - q| over samples with t <= move_end_s, rad.",
     "track_rms_run_rad": "sqrt(mean of (q_ref - q)^2) over the whole run, rad.",
@@ -45,7 +45,7 @@ DEFINITIONS: Final[dict[str, str]] = {
     "fallback_count": "number of steps that used the fallback law (sum of 'fallbacks').",
     "solve_time_mean_us": "mean of the step's solve_time_us: sum of 'solve_time_us_sum' / steps, us.",
     "solve_time_pXX_us": "XX-th percentile (numpy linear interpolation) of the per-step 'solve_time_us', us; "
-                         "null when a status message covers several steps (the totals keep no distribution).",
+                         "null when a status row covers several steps (a layout with totals and no step rows).",
     "solve_time_max_us": "max of the step's solve_time_us (max of 'solve_time_us_max'), us.",
     "final_error_true_rad": "desired - last true state (only when the sim's measurement model was on).",
 }
@@ -158,10 +158,10 @@ def solver_statistics(run: RunData) -> dict[str, dict[str, float]]:
     """N-R iteration and solve-time statistics per joint and pooled over joints (key ``"overall"``).
 
     Over the controller steps the status covers (:func:`status_totals`), exact whether a status
-    message covers one step or several: iterations mean and max; ``converged_pct`` (share of steps
+    row covers one step or several: iterations mean and max; ``converged_pct`` (share of steps
     that met the stop rule); fallback count; solve time mean, max (µs) and total (ms). The
-    p50/p90/p99 of the solve time (numpy linear interpolation) need one message per step and are NaN
-    otherwise. The pooled row treats all joints' steps as one sample.
+    p50/p90/p99 of the solve time (numpy linear interpolation) need one row per step (every status
+    layout but one with totals and no step rows) and are NaN otherwise. The pooled row treats all joints' steps as one sample.
     """
     out: dict[str, dict[str, float]] = {}
     blocks = [run.status[j] for j in run.joint_names if j in run.status]

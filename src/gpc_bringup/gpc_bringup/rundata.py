@@ -75,9 +75,9 @@ class RunData:
         :data:`gpc_msgs_py.status.STATUS_FIELDS` plus ``"t_s"`` (the answered state's stamp, s); all
         float, ``mode`` as its code (0 = N-R, 1 = RLS), flags as 0/1. A joint may be absent.
         Optionally (all or none) the totals :data:`gpc_msgs_py.status.AGGREGATE_FIELDS` of the steps
-        each row covers (a controller that publishes one status per several steps; the per-step
-        fields are then those of the last step covered); without them each row is one step. The bag
-        loader always fills them.
+        each row covers; without them each row is one step. The bag loader always fills them, with
+        one row per step (``steps`` = 1) but for a status message that carries only the totals of
+        several steps (a layout without step rows), whose row has the last step's fields.
     q_true_rad : numpy.ndarray, shape (N, n), optional
         True state, when the simulator's measurement model was on (the bag loader fills it only when
         ``/sim/true_joint_states`` has a message at every ``/joint_states`` stamp).
@@ -353,12 +353,10 @@ def run_data_from_bag(
                     st = decode_status(msg)
                 except MessageError:
                     continue
-                modes.add(st.mode)
-                status_rows[status_of[topic]].append((
-                    0.0 if st.mode == "nr" else 1.0, st.J, float(st.iterations), float(st.converged),
-                    st.solve_time_us, st.u, st.du, st.reference, st.error, st.trace_P, float(st.fallback),
-                    *st.covered.values(), st.stamp_ns * 1e-9,
-                ))
+                joint_rows = status_rows[status_of[topic]]
+                for step in st.each_step:
+                    modes.add(step.mode)
+                    joint_rows.append((*step.values(), *step.covered.values(), step.stamp_ns * 1e-9))
     if not trajectories:
         raise RunDataError(f"bag {str(path)!r} has no {REFERENCE_TRAJECTORY_TOPIC} message")
     if len(modes) > 1:

@@ -76,9 +76,9 @@ PARAMETERS = ParamTable("/gpc/*", [
               float_range=(1e-6, 1e4)),
     ParamSpec("catchup.threshold", _CATCHUP.threshold_rad, "catch-up: a (re)start closer than this to the reference (rad) joins it "
               "directly", float_range=(0.0, 10.0)),
-    ParamSpec("status_every", 1, "publish /gpc/<joint>/status once per this many steps, with the totals of the steps "
-              "it covers (solve time sum and max, iterations sum and max, non-converged and fallback counts); the "
-              "per-step fields are the last step's", int_range=(1, 1_000_000)),
+    ParamSpec("status_every", 10, "publish /gpc/<joint>/status once per this many steps; each message carries "
+              "every step it covers (one row per step) and their totals, so nothing of a step is lost; its first "
+              "fields are the last step's", int_range=(1, 100)),
     _gpc("mode", "nr (Newton-Raphson, eqs. 20-25) or rls (RLS + analytic law, eqs. 10-19)", choices=tuple(MODES)),
     _gpc("N1", "minimum costing horizon of eq. (4), samples", int_range=(1, MAX_HORIZON)),
     _gpc("N2", f"maximum costing horizon of eq. (4), samples, in [N1, {MAX_HORIZON}]"),

@@ -32,15 +32,18 @@ before θ̂, the totals of the steps it covers (:data:`AGGREGATE_FIELDS`):
 ``not_converged``     how many did not meet the minimiser's stop rule
 ``fallbacks``         how many used the fallback law
 
-so that the mean and max solve time, the iterations, the converged share and the fallback count
-of every step (Table IV's processing time) are exact whatever ``every``. :func:`decode_status` reads
-both layouts; a message without the totals covers its own step only.
+and, when it covers two steps or more, after θ̂, every step it covers, oldest first: step ``k``
+(0-based) as ``step.<k>.<field>`` for the fields of :data:`ROW_FIELDS` and then
+``step.<k>.theta.<i>`` for its θ̂. ``stamp_offset_ns`` is the message's stamp minus that step's
+stamp (>= 0). So nothing of a step is lost whatever ``every``: the first fields, the totals and
+θ̂ are the last step's (what a live plot of ``.position[<index>]`` shows, one point per message),
+and the rows hold each step's. :func:`decode_status` reads every layout, a message without the
+totals covering its own step only, one with totals but no rows (from before the rows) its totals only.
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-from typing import Any, Final, Sequence
+from dataclasses import dataclass, replace
+from typing import Final, Sequence
 
 import numpy as np
 from sensor_msgs.msg import JointState
@@ -58,7 +61,11 @@ AGGREGATE_FIELDS: Final[tuple[str, ...]] = (
     "not_converged", "fallbacks",
 )
 """Totals of the steps an aggregated status message covers; they follow :data:`STATUS_FIELDS`."""
+ROW_FIELDS: Final[tuple[str, ...]] = ("stamp_offset_ns", *STATUS_FIELDS)
+"""Fields of each step row of a message covering several steps (``step.<k>.<field>``), before its θ̂."""
+ROW_PREFIX: Final[str] = "step."
 MODE_CODES: Final[dict[str, int]] = {"nr": 0, "rls": 1}
+_MODES_BY_CODE: Final[dict[int, str]] = {c: m for m, c in MODE_CODES.items()}
 
 
 @dataclass(frozen=True)
@@ -99,6 +106,9 @@ class ControllerStatus:
     theta: tuple[float, ...]
     totals: StatusTotals | None = None
     """Totals of the steps the message covers; ``None``: it covers this step only (the per-step layout)."""
+    rows: tuple[ControllerStatus, ...] = ()
+    """Every step the message covers, oldest first (each with ``totals`` ``None``), when it covers two
+    or more and carries them; else empty."""
 
     @property
     def covered(self) -> StatusTotals:
@@ -108,29 +118,65 @@ class ControllerStatus:
         return StatusTotals(1, self.solve_time_us, self.solve_time_us, self.iterations, self.iterations,
                             int(not self.converged), int(self.fallback))
 
+    @property
+    def each_step(self) -> tuple[ControllerStatus, ...]:
+        """The steps of the message one by one: :attr:`rows`, or this status alone (whose
+        :attr:`covered` then gives the totals of the steps it stands for)."""
+        return self.rows or (self,)
+
+    def values(self) -> list[float]:
+        """The :data:`STATUS_FIELDS` of this step, as message values."""
+        if self.mode not in MODE_CODES:
+            raise MessageError(f"mode {self.mode!r} is not one of {list(MODE_CODES)}")
+        return [float(MODE_CODES[self.mode]), float(self.J), float(self.iterations), float(self.converged),
+                float(self.solve_time_us), float(self.u), float(self.du), float(self.reference), float(self.error),
+                float(self.trace_P), float(self.fallback)]
+
+
+def _row_names(k: int, n_theta: int) -> list[str]:
+    return [f"{ROW_PREFIX}{k}.{f}" for f in ROW_FIELDS] + [f"{ROW_PREFIX}{k}.theta.{i}" for i in range(n_theta)]
+
+
+def _layout(rows: Sequence[ControllerStatus], totals: bool, n_theta: int) -> list[str]:
+    """``name`` of a message: its last step's fields, the totals if any, θ̂, and the rows."""
+    names = [*STATUS_FIELDS, *(AGGREGATE_FIELDS if totals else ()), *(f"theta.{i}" for i in range(n_theta))]
+    for k, row in enumerate(rows):
+        names += _row_names(k, len(row.theta))
+    return names
+
 
 def encode_status(status: ControllerStatus) -> JointState:
     """Build the status message of :class:`ControllerStatus` (layout in the module docstring).
 
-    The totals (:data:`AGGREGATE_FIELDS`) are written when ``status.totals`` is set.
+    The totals (:data:`AGGREGATE_FIELDS`) are written when ``status.totals`` is set, the rows when
+    ``status.rows`` is not empty (they need the totals).
     """
-    if status.mode not in MODE_CODES:
-        raise MessageError(f"mode {status.mode!r} is not one of {list(MODE_CODES)}")
-    values = [
-        MODE_CODES[status.mode], status.J, status.iterations, float(status.converged),
-        status.solve_time_us, status.u, status.du, status.reference, status.error,
-        status.trace_P, float(status.fallback),
-    ]
-    names = list(STATUS_FIELDS)
+    if status.rows and status.totals is None:
+        raise MessageError(f"a status with {len(status.rows)} step rows needs their totals")
+    values = status.values()
     if status.totals is not None:
-        names += AGGREGATE_FIELDS
         values += status.totals.values()
-    names += [f"theta.{i}" for i in range(len(status.theta))]
-    return make_joint_state(names, status.stamp_ns, position=values + list(status.theta))
+    values += [float(x) for x in status.theta]
+    for row in status.rows:
+        values += [float(status.stamp_ns - row.stamp_ns), *row.values(), *(float(x) for x in row.theta)]
+    names = _layout(status.rows, status.totals is not None, len(status.theta))
+    return make_joint_state(names, status.stamp_ns, position=values)
+
+
+def _step(stamp_ns: int, v: np.ndarray, theta: np.ndarray, what: str) -> ControllerStatus:
+    """The step whose :data:`STATUS_FIELDS` are ``v`` (``what`` names it in errors)."""
+    mode = _MODES_BY_CODE.get(int(v[0])) if np.isfinite(v[0]) else None
+    if mode is None:
+        raise MessageError(f"{what} mode code {float(v[0])!r} is not one of {sorted(_MODES_BY_CODE)}")
+    return ControllerStatus(
+        stamp_ns=stamp_ns, mode=mode, J=float(v[1]), iterations=int(v[2]), converged=bool(v[3]),
+        solve_time_us=float(v[4]), u=float(v[5]), du=float(v[6]), reference=float(v[7]), error=float(v[8]),
+        trace_P=float(v[9]), fallback=bool(v[10]), theta=tuple(float(x) for x in theta),
+    )
 
 
 def decode_status(msg: JointState) -> ControllerStatus:
-    """Inverse of :func:`encode_status`, for both layouts; raises :class:`MessageError` on a foreign one."""
+    """Inverse of :func:`encode_status`, for every layout; raises :class:`MessageError` on a foreign one."""
     names: Sequence[str] = list(msg.name)
     n = len(STATUS_FIELDS)
     if tuple(names[:n]) != STATUS_FIELDS:
@@ -138,10 +184,7 @@ def decode_status(msg: JointState) -> ControllerStatus:
     if len(msg.position) != len(names):
         raise MessageError(f"status has {len(msg.position)} values for {len(names)} names")
     v = np.asarray(msg.position, dtype=float)
-    codes = {c: m for m, c in MODE_CODES.items()}
-    mode_code = int(v[0])
-    if mode_code not in codes:
-        raise MessageError(f"status mode code {v[0]!r} is not one of {sorted(codes)}")
+    stamp_ns = stamp_to_ns(msg.header.stamp)
     totals = None
     m = n + len(AGGREGATE_FIELDS)
     if tuple(names[n:m]) == AGGREGATE_FIELDS:
@@ -150,16 +193,38 @@ def decode_status(msg: JointState) -> ControllerStatus:
             raise MessageError(f"status steps={float(a[0])!r} must be a whole number >= 1")
         totals = StatusTotals(int(a[0]), float(a[1]), float(a[2]), int(a[3]), int(a[4]), int(a[5]), int(a[6]))
         n = m
-    return ControllerStatus(
-        stamp_ns=stamp_to_ns(msg.header.stamp), mode=codes[mode_code], J=float(v[1]),
-        iterations=int(v[2]), converged=bool(v[3]), solve_time_us=float(v[4]), u=float(v[5]),
-        du=float(v[6]), reference=float(v[7]), error=float(v[8]), trace_P=float(v[9]),
-        fallback=bool(v[10]), theta=tuple(float(x) for x in v[n:]), totals=totals,
-    )
+    end = n
+    while end < len(names) and names[end].startswith("theta."):
+        end += 1
+    head = _step(stamp_ns, v, v[n:end], "status")
+    rows = _decode_rows(names, v, end, stamp_ns)
+    if rows and (totals is None or totals.steps != len(rows)):
+        raise MessageError(f"status has {len(rows)} step rows for steps="
+                           f"{None if totals is None else totals.steps}")
+    return replace(head, totals=totals, rows=rows)
+
+
+def _decode_rows(names: Sequence[str], v: np.ndarray, start: int, stamp_ns: int) -> tuple[ControllerStatus, ...]:
+    """The step rows ``step.<k>.*`` from index ``start`` on (empty when there are none)."""
+    rows: list[ControllerStatus] = []
+    i, width = start, len(ROW_FIELDS)
+    while i < len(names):
+        prefix = f"{ROW_PREFIX}{len(rows)}."
+        if [nm[len(prefix):] if nm.startswith(prefix) else None for nm in names[i:i + width]] != list(ROW_FIELDS):
+            raise MessageError(f"status name {names[i]!r} at {i} is not the start of step row {len(rows)}")
+        j = i + width
+        while j < len(names) and names[j].startswith(prefix + "theta."):
+            j += 1
+        offset = v[i]
+        if not (offset >= 0 and offset == int(offset)):
+            raise MessageError(f"status {names[i]}={float(offset)!r} must be a whole number of ns >= 0")
+        rows.append(_step(stamp_ns - int(offset), v[i + 1:i + width], v[i + width:j], f"status row {len(rows)}"))
+        i = j
+    return tuple(rows)
 
 
 class StatusEncoder:
-    """Fills one reusable status message per step (the controller's hot path).
+    """Fills one reusable status message per step, in the per-step layout without totals.
 
     Equivalent to :func:`encode_status` but without building a new message and name list every
     step; the names are rebuilt only when the length of θ̂ changes. The returned message is the
@@ -187,14 +252,14 @@ class StatusEncoder:
 
 
 class StatusAggregator:
-    """One status message per ``every`` controller steps, with the totals of the steps it covers.
+    """One status message per ``every`` controller steps, carrying every step it covers.
 
     :meth:`add` takes the same arguments as :meth:`StatusEncoder.encode`, once per step, and returns
     the message to publish after every ``every``-th step (``None`` in between); :meth:`flush` returns
-    the message of the steps added since (``None`` if none), for the end of a run. The per-step
-    fields and the stamp are those of the last step covered; the totals follow them (module
-    docstring). With ``every = 1`` the message is :meth:`StatusEncoder.encode`'s plus the totals of
-    that one step. The returned message is the same object each time: publish it before the next call.
+    the message of the steps added since (``None`` if none), for the end of a run. The message's
+    first fields, θ̂ and stamp are those of the last step covered, followed by the totals and, for
+    two steps or more, one row per step (module docstring): nothing of a step is lost. With
+    ``every = 1`` the message is :meth:`StatusEncoder.encode`'s plus the totals of that one step.
 
     Parameters
     ----------
@@ -203,7 +268,8 @@ class StatusAggregator:
     serialized : bool
         Return the message serialized (``bytes``, for ``Publisher.publish``;
         :class:`~gpc_msgs_py.cdr.JointStateCdr`) instead of a ``JointState``: the same message at a
-        fraction of the cost of a publish.
+        fraction of the cost of a publish. Otherwise the returned message is the same object each
+        time: publish it before the next call.
     """
 
     def __init__(self, every: int = 1, serialized: bool = False) -> None:
@@ -212,71 +278,61 @@ class StatusAggregator:
         self.every = every
         self.serialized = serialized
         self._msg = JointState()
-        self._cdr: JointStateCdr | None = None
-        self._n_theta = -1
-        self._last: tuple[Any, ...] | None = None
-        self._reset()
-
-    def _reset(self) -> None:
-        self._steps = 0
-        self._st_sum = 0.0
-        self._st_max = -math.inf
-        self._it_sum = 0
-        self._it_max = 0
-        self._not_converged = 0
-        self._fallbacks = 0
+        self._names: dict[tuple[int, ...], tuple[list[str], JointStateCdr | None]] = {}
+        self._rows: list[tuple] = []  # type: ignore[type-arg]  # add()'s arguments, the mode as its code
 
     def add(self, stamp_ns: int, mode: str, J: float, iterations: int, converged: bool, solve_time_us: float,
             u: float, du: float, reference: float, error: float, trace_P: float, fallback: bool,
             theta: Sequence[float]) -> JointState | bytes | None:
-        """Count one step; return the message to publish when it completes ``every`` steps."""
+        """Keep one step; return the message to publish when it completes ``every`` steps."""
         code = MODE_CODES.get(mode)
         if code is None:
             raise MessageError(f"mode {mode!r} is not one of {list(MODE_CODES)}")
-        st = float(solve_time_us)
-        it = int(iterations)
-        self._steps += 1
-        self._st_sum += st
-        if st > self._st_max:
-            self._st_max = st
-        self._it_sum += it
-        if it > self._it_max or self._steps == 1:
-            self._it_max = it
-        if not converged:
-            self._not_converged += 1
-        if fallback:
-            self._fallbacks += 1
-        self._last = (stamp_ns, code, J, it, converged, st, u, du, reference, error, trace_P, fallback, theta)
-        if self._steps < self.every:
+        rows = self._rows
+        rows.append((stamp_ns, code, J, iterations, converged, solve_time_us, u, du, reference, error, trace_P,
+                     fallback, theta.tolist() if isinstance(theta, np.ndarray) else tuple(theta)))  # a copy
+        if len(rows) < self.every:
             return None
         return self._emit()
 
     def flush(self) -> JointState | bytes | None:
         """The message of the steps added since the last one returned, or ``None`` if there are none."""
-        return self._emit() if self._steps else None
+        return self._emit() if self._rows else None
 
     @property
     def pending(self) -> int:
         """Steps added and not yet in a returned message."""
-        return self._steps
+        return len(self._rows)
 
     def _emit(self) -> JointState | bytes:
-        assert self._last is not None, "_emit follows an add"
-        stamp_ns, code, J, it, converged, st, u, du, reference, error, trace_P, fallback, theta = self._last
-        if len(theta) != self._n_theta:
-            self._n_theta = len(theta)
-            names = [*STATUS_FIELDS, *AGGREGATE_FIELDS, *(f"theta.{i}" for i in range(self._n_theta))]
-            self._msg.name = names
-            self._cdr = JointStateCdr(names)
-        values = [float(code), float(J), float(it), float(converged), st, float(u), float(du), float(reference),
-                  float(error), float(trace_P), float(fallback),
-                  float(self._steps), self._st_sum, self._st_max, float(self._it_sum), float(self._it_max),
-                  float(self._not_converged), float(self._fallbacks), *theta]
-        self._reset()
-        if self.serialized:
-            assert self._cdr is not None
-            return self._cdr.encode(stamp_ns, values)
+        rows, self._rows = self._rows, []
+        last = rows[-1]
+        stamp_ns, theta = int(last[0]), last[12]
+        times = [r[5] for r in rows]
+        iterations = [r[3] for r in rows]
+        values = [*last[1:12], len(rows), sum(times), max(times), sum(iterations), max(iterations),
+                  sum(not r[4] for r in rows), sum(bool(r[11]) for r in rows), *theta]
+        key: tuple[int, ...] = (len(theta),)
+        if len(rows) > 1:
+            key += tuple(len(r[12]) for r in rows)
+            for r in rows:
+                values.append(stamp_ns - r[0])
+                values.extend(r[1:12])
+                values.extend(r[12])
+        names, cdr = self._names.get(key) or self._cache(key)
+        if cdr is not None:
+            return cdr.encode(stamp_ns, values)  # struct packs every number as a double
         msg = self._msg
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
-        msg.position = values
+        if list(msg.name) != names:
+            msg.name = names
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        msg.position = [float(v) for v in values]
         return msg
+
+    def _cache(self, key: tuple[int, ...]) -> tuple[list[str], JointStateCdr | None]:
+        """The names (and serializer) of a message whose θ̂ lengths are ``key`` (last step, then each row)."""
+        names = [*STATUS_FIELDS, *AGGREGATE_FIELDS, *(f"theta.{i}" for i in range(key[0]))]
+        for k, n_theta in enumerate(key[1:]):
+            names += _row_names(k, n_theta)
+        entry = self._names[key] = (names, JointStateCdr(names) if self.serialized else None)
+        return entry
