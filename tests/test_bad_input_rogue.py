@@ -89,7 +89,7 @@ def test_rogue_messages_are_rejected_and_leave_no_trace(tmp_path: Path, monkeypa
     with reserve_domain() as domain:
         launcher = subprocess.Popen(
             [str(resolve_executable("gpc_bringup", "gpc_experiment")), "--mode", "nr", "--duration", str(DURATION_S), "--allow-short",
-             "--domain-id", str(domain), "--out", str(out), "--allow-node", "/rogue"],
+             "--domain-id", str(domain), "--out", str(out), "--allow-node", "/rogue", "--no-report"],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         ctx = Context()
         rclpy.init(context=ctx, domain_id=domain)

@@ -7,7 +7,7 @@ from rclpy.serialization import deserialize_message
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
-from gpc_msgs_py.cdr import JointStateCdr, TFMessageCdr
+from gpc_msgs_py.cdr import JointStateCdr, JointStateDecoder, JointStateView, PoseStampedCdr, TFMessageCdr
 from gpc_msgs_py.contract import JOINT_NAMES
 from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.messages import EffortCommandCdr, make_effort_command, parse_effort_command
@@ -123,3 +123,96 @@ def test_tf_bytes_equal_rosbags_and_decode_in_rclpy(seed: int) -> None:
 def test_bad_tf_transforms_are_refused(transforms: list, match: str) -> None:
     with pytest.raises(MessageError, match=match):
         TFMessageCdr([("a", "b")]).encode(0, transforms)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_pose_bytes_equal_rosbags_and_decode_in_rclpy(seed: int) -> None:
+    from geometry_msgs.msg import PoseStamped
+
+    rng = np.random.default_rng(seed)
+    frame_id = "b" * int(rng.integers(0, 12))
+    stamp_ns = int(rng.integers(0, 2**31 - 1)) * 1_000_000_000 + int(rng.integers(0, 1_000_000_000))
+    v = rng.normal(size=7)
+    data = PoseStampedCdr(frame_id).encode(stamp_ns, v[:3].tolist(), v[3:].tolist())
+    t = TYPESTORE.types
+    sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+    ref = t["geometry_msgs/msg/PoseStamped"](
+        header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=frame_id),
+        pose=t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=v[0], y=v[1], z=v[2]),
+                                         orientation=t["geometry_msgs/msg/Quaternion"](x=v[3], y=v[4], z=v[5], w=v[6])))
+    assert data == bytes(TYPESTORE.serialize_cdr(ref, "geometry_msgs/msg/PoseStamped"))
+    msg = deserialize_message(data, PoseStamped)
+    assert msg.header.frame_id == frame_id and (msg.header.stamp.sec, msg.header.stamp.nanosec) == (sec, nanosec)
+    p, o = msg.pose.position, msg.pose.orientation
+    np.testing.assert_array_equal([p.x, p.y, p.z, o.x, o.y, o.z, o.w], v)
+
+
+@pytest.mark.parametrize(("position", "orientation", "match"), [
+    ([0.0, 0.0], [0.0, 0.0, 0.0, 1.0], "got 2 and 4"),
+    ([0.0, 0.0, 0.0], [0.0, 0.0, 1.0], "got 3 and 3"),
+    ([0.0, "x", 0.0], [0.0, 0.0, 0.0, 1.0], "must be numbers"),
+])
+def test_bad_poses_are_refused(position: list, orientation: list, match: str) -> None:
+    with pytest.raises(MessageError, match=match):
+        PoseStampedCdr("base_link").encode(0, position, orientation)
+
+
+def test_pose_stamp_beyond_int32_seconds_is_refused() -> None:
+    with pytest.raises(MessageError, match="outside builtin_interfaces/Time's int32 seconds"):
+        PoseStampedCdr("base_link").encode(2**31 * 1_000_000_000, [0.0] * 3, [0.0] * 4)
+
+
+def _same_as_rclpy(view: JointStateView, msg: JointState) -> None:
+    assert view.header.stamp == (msg.header.stamp.sec, msg.header.stamp.nanosec)
+    assert view.header.frame_id == msg.header.frame_id and view.name == tuple(msg.name)
+    for got, want in zip((view.position, view.velocity, view.effort), (msg.position, msg.velocity, msg.effort)):
+        assert got.dtype == np.float64
+        np.testing.assert_array_equal(got, np.asarray(want, dtype=float))
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_decoder_reads_what_rclpy_and_rosbags_write(seed: int) -> None:
+    """Our bytes, rclpy's (unzeroed padding) and rosbags' big-endian bytes decode as rclpy deserializes them."""
+    from rclpy.serialization import serialize_message
+
+    rng = np.random.default_rng(seed)
+    decoder = JointStateDecoder()
+    for _ in range(3):  # the same decoder over several streams: its remembered name blocks must not mix them up
+        names, frame_id, stamp_ns, seqs = random_case(rng)
+        data = JointStateCdr(names, frame_id).encode(stamp_ns, *(x.tolist() for x in seqs))
+        msg = deserialize_message(data, JointState)
+        _same_as_rclpy(decoder.decode(data), msg)
+        _same_as_rclpy(decoder.decode(serialize_message(msg)), msg)
+        t = TYPESTORE.types
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        big = t[JOINT_STATE](header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec),
+                                                             frame_id=frame_id),
+                             name=names, position=seqs[0], velocity=seqs[1], effort=seqs[2])
+        _same_as_rclpy(decoder.decode(bytes(TYPESTORE.serialize_cdr(big, JOINT_STATE, little_endian=False))), msg)
+
+
+def test_decoder_tells_apart_names_that_share_a_prefix() -> None:
+    decoder = JointStateDecoder()
+    for names in (["ab"], ["ab", "c"], ["abc"], ["ab"], ["a", "b"], ["ab", "c"]):
+        assert decoder.decode(JointStateCdr(names).encode(7, [1.0] * len(names))).name == tuple(names)
+
+
+def test_truncated_or_garbage_bytes_raise_message_error() -> None:
+    data = JointStateCdr(["joint1", "joint2"], "base").encode(5, [1.0, 2.0], [3.0, 4.0], [5.0, 6.0])
+    for cut in range(len(data)):
+        with pytest.raises(MessageError):
+            JointStateDecoder().decode(data[:cut])
+    padded = JointStateDecoder().decode(data + b"\xff" * 16)  # as rclpy: what follows the message is not read
+    _same_as_rclpy(padded, deserialize_message(data + b"\xff" * 16, JointState))
+    with pytest.raises(MessageError, match="not a plain CDR message"):
+        JointStateDecoder().decode(b"\x00\x03\x00\x00" + data[4:])
+    bad_utf8 = data.replace(b"joint2", b"joint\xff")
+    with pytest.raises(MessageError, match="not UTF-8"):
+        JointStateDecoder().decode(bad_utf8)
+    rng = np.random.default_rng(3)
+    for _ in range(300):  # random bytes with a valid header: a MessageError or a view, never another exception
+        junk = b"\x00\x01\x00\x00" + rng.integers(0, 256, size=int(rng.integers(0, 80)), dtype=np.uint8).tobytes()
+        try:
+            JointStateDecoder().decode(junk)
+        except MessageError:
+            pass

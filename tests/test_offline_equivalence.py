@@ -32,7 +32,8 @@ def live_runs(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathF
     out = tmp_path_factory.mktemp(f"equivalence_{request.param}") / "exp"
     exe = resolve_executable("gpc_bringup", "gpc_experiment")
     layout = ["--composed"] if request.param == "composed" else []
-    proc = subprocess.run([str(exe), "--mode", "both", "--duration", str(DURATION_S), "--out", str(out), *layout],
+    proc = subprocess.run([str(exe), "--mode", "both", "--duration", str(DURATION_S), "--out", str(out), "--no-report",
+                           *layout],
                           capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
     return out

@@ -199,6 +199,40 @@ def test_lockstep_exact_steps(rclpy_context, start_node) -> None:
         client.close()
 
 
+def test_flange_pose_is_the_forward_kinematics_of_the_state(rclpy_context, start_node) -> None:
+    """/flange_pose (serialized by PoseStampedCdr) carries the flange placement of the state it is stamped with."""
+    from geometry_msgs.msg import PoseStamped
+    from scipy.spatial.transform import Rotation
+
+    from gpc_msgs_py.contract import BASE_FRAME, FLANGE_POSE_TOPIC
+    from gpc_msgs_py.qos import STATE_QOS
+
+    n = 120
+    proc = start_node(sim_argv(n * DT, "-p", "flange_pose_every:=1"))
+    client = SimClient(rclpy_context, offset=lambda k: np.array([1.0, -1.0, 0.5, 0.1, 0.1, 0.05]))
+    poses: list = []
+    client.node.create_subscription(PoseStamped, FLANGE_POSE_TOPIC, poses.append, STATE_QOS)
+    try:
+        assert run_until_exit(proc, client, 60.0) == EXIT_OK, proc.output[-3000:]
+        wait_until(lambda: any(stamp_to_ns(m.header.stamp) == n * DT_NS for m in poses), 10.0, "the last pose",
+                   poll=client.spin)
+        assert len(poses) >= n // 2, len(poses)
+        moved = 0.0
+        for msg in poses:
+            k = stamp_to_ns(msg.header.stamp) // DT_NS
+            q = client.states[k][0]
+            rot, pos = client.dyn.flange_pose(q)
+            p, o = msg.pose.position, msg.pose.orientation
+            assert msg.header.frame_id == BASE_FRAME
+            np.testing.assert_allclose([p.x, p.y, p.z], pos, rtol=0, atol=1e-15, err_msg=f"state {k}")
+            np.testing.assert_allclose(Rotation.from_quat([o.x, o.y, o.z, o.w]).as_matrix(), rot, rtol=0, atol=1e-12,
+                                       err_msg=f"state {k}")
+            moved = max(moved, float(np.linalg.norm(pos - client.dyn.flange_pose(Q0)[1])))
+        assert moved > 1e-3, "the flange did not move: the check would not see a stale pose"
+    finally:
+        client.close()
+
+
 def test_bad_commands_rejected_and_counted(rclpy_context, start_node) -> None:
     n = 150
     proc = start_node(sim_argv(n * DT))

@@ -56,7 +56,7 @@ def _run_with_frozen_recorder(tmp_path: Path, limit: int, composed: bool = True)
     paced = limit > 0
     layer = tmp_path / "layer.yaml"
     layer.write_text(f"/puma_sim:\n  ros__parameters:\n    recorder_lag_limit: {limit}\n")
-    args = ["--mode", "nr", "--duration", f"{DURATION_S:g}", *(["--composed"] if composed else []),
+    args = ["--mode", "nr", "--duration", f"{DURATION_S:g}", "--no-report", *(["--composed"] if composed else []),
             "--config", str(share_file("gpc_bringup", "config/paper.yaml")), "--config", str(layer)]
     proc, log = launch_experiment(resolve_executable("gpc_bringup", "gpc_experiment"), out, *args)
     try:

@@ -294,7 +294,7 @@ def run_data_from_bag(
         # (same stamp) is kept once.
         joints = tuple(JOINT_NAMES)
         by_stamp: dict[int, tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]] = {}
-        for _topic, msg, _log_ns, _pub_ns in reader.messages([JOINT_STATES_TOPIC]):
+        for _topic, msg, _log_ns, _pub_ns in reader.messages([JOINT_STATES_TOPIC], joint_state_views=True):
             if tuple(msg.name) != joints:
                 continue
             try:
@@ -332,7 +332,8 @@ def run_data_from_bag(
         status_of = {status_topic(j): j for j in joints}
         modes: set[str] = set()
         sim_diag: dict[str, str] | None = None
-        for topic, msg, _log_ns, _pub_ns in reader.messages(topics=[t for t in wanted if t in topics]):
+        for topic, msg, _log_ns, _pub_ns in reader.messages(topics=[t for t in wanted if t in topics],
+                                                            joint_state_views=True):
             if topic == REFERENCE_TRAJECTORY_TOPIC:
                 trajectories.append(msg)
             elif topic == DIAGNOSTICS_TOPIC:

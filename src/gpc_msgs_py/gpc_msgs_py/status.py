@@ -42,13 +42,15 @@ totals covering its own step only, one with totals but no rows (from before the 
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
-from typing import Final, Sequence
+from functools import lru_cache
+from typing import Any, Final, Sequence
 
 import numpy as np
 from sensor_msgs.msg import JointState
 
-from gpc_msgs_py.cdr import JointStateCdr
+from gpc_msgs_py.cdr import JointStateCdr, JointStateView
 from gpc_msgs_py.errors import MessageError
 from gpc_msgs_py.messages import make_joint_state, stamp_to_ns
 
@@ -133,15 +135,13 @@ class ControllerStatus:
                 float(self.trace_P), float(self.fallback)]
 
 
-def _row_names(k: int, n_theta: int) -> list[str]:
-    return [f"{ROW_PREFIX}{k}.{f}" for f in ROW_FIELDS] + [f"{ROW_PREFIX}{k}.theta.{i}" for i in range(n_theta)]
-
-
-def _layout(rows: Sequence[ControllerStatus], totals: bool, n_theta: int) -> list[str]:
-    """``name`` of a message: its last step's fields, the totals if any, θ̂, and the rows."""
+def _names_of(totals: bool, n_theta: int, row_thetas: Sequence[int] = ()) -> list[str]:
+    """``name`` of a message: the last step's fields, the totals if any, its θ̂ of ``n_theta``, and one
+    row per entry of ``row_thetas`` (that row's θ̂ length)."""
     names = [*STATUS_FIELDS, *(AGGREGATE_FIELDS if totals else ()), *(f"theta.{i}" for i in range(n_theta))]
-    for k, row in enumerate(rows):
-        names += _row_names(k, len(row.theta))
+    for k, n_row_theta in enumerate(row_thetas):
+        names += [f"{ROW_PREFIX}{k}.{f}" for f in ROW_FIELDS]
+        names += [f"{ROW_PREFIX}{k}.theta.{i}" for i in range(n_row_theta)]
     return names
 
 
@@ -159,55 +159,36 @@ def encode_status(status: ControllerStatus) -> JointState:
     values += [float(x) for x in status.theta]
     for row in status.rows:
         values += [float(status.stamp_ns - row.stamp_ns), *row.values(), *(float(x) for x in row.theta)]
-    names = _layout(status.rows, status.totals is not None, len(status.theta))
+    names = _names_of(status.totals is not None, len(status.theta), [len(row.theta) for row in status.rows])
     return make_joint_state(names, status.stamp_ns, position=values)
 
 
-def _step(stamp_ns: int, v: np.ndarray, theta: np.ndarray, what: str) -> ControllerStatus:
-    """The step whose :data:`STATUS_FIELDS` are ``v`` (``what`` names it in errors)."""
-    mode = _MODES_BY_CODE.get(int(v[0])) if np.isfinite(v[0]) else None
-    if mode is None:
-        raise MessageError(f"{what} mode code {float(v[0])!r} is not one of {sorted(_MODES_BY_CODE)}")
-    return ControllerStatus(
-        stamp_ns=stamp_ns, mode=mode, J=float(v[1]), iterations=int(v[2]), converged=bool(v[3]),
-        solve_time_us=float(v[4]), u=float(v[5]), du=float(v[6]), reference=float(v[7]), error=float(v[8]),
-        trace_P=float(v[9]), fallback=bool(v[10]), theta=tuple(float(x) for x in theta),
-    )
+@dataclass(frozen=True)
+class _Layout:
+    """Where the parts of a status message are, from its ``name`` (:func:`_layout_of`)."""
+
+    totals: slice | None
+    theta: slice
+    rows: tuple[tuple[int, slice], ...]
+    """Each step row's start (its ``stamp_offset_ns``) and the slice of its θ̂."""
 
 
-def decode_status(msg: JointState) -> ControllerStatus:
-    """Inverse of :func:`encode_status`, for every layout; raises :class:`MessageError` on a foreign one."""
-    names: Sequence[str] = list(msg.name)
+@lru_cache(maxsize=64)
+def _layout_of(names: tuple[str, ...]) -> _Layout:
+    """The layout of a status message with these names (a stream's names repeat: cached)."""
     n = len(STATUS_FIELDS)
-    if tuple(names[:n]) != STATUS_FIELDS:
+    if names[:n] != STATUS_FIELDS:
         raise MessageError(f"status names {list(names[:n])} do not follow the layout {list(STATUS_FIELDS)}")
-    if len(msg.position) != len(names):
-        raise MessageError(f"status has {len(msg.position)} values for {len(names)} names")
-    v = np.asarray(msg.position, dtype=float)
-    stamp_ns = stamp_to_ns(msg.header.stamp)
     totals = None
     m = n + len(AGGREGATE_FIELDS)
-    if tuple(names[n:m]) == AGGREGATE_FIELDS:
-        a = v[n:m]
-        if not (a[0] >= 1 and a[0] == int(a[0])):
-            raise MessageError(f"status steps={float(a[0])!r} must be a whole number >= 1")
-        totals = StatusTotals(int(a[0]), float(a[1]), float(a[2]), int(a[3]), int(a[4]), int(a[5]), int(a[6]))
+    if names[n:m] == AGGREGATE_FIELDS:
+        totals = slice(n, m)
         n = m
     end = n
     while end < len(names) and names[end].startswith("theta."):
         end += 1
-    head = _step(stamp_ns, v, v[n:end], "status")
-    rows = _decode_rows(names, v, end, stamp_ns)
-    if rows and (totals is None or totals.steps != len(rows)):
-        raise MessageError(f"status has {len(rows)} step rows for steps="
-                           f"{None if totals is None else totals.steps}")
-    return replace(head, totals=totals, rows=rows)
-
-
-def _decode_rows(names: Sequence[str], v: np.ndarray, start: int, stamp_ns: int) -> tuple[ControllerStatus, ...]:
-    """The step rows ``step.<k>.*`` from index ``start`` on (empty when there are none)."""
-    rows: list[ControllerStatus] = []
-    i, width = start, len(ROW_FIELDS)
+    rows: list[tuple[int, slice]] = []
+    i, width = end, len(ROW_FIELDS)
     while i < len(names):
         prefix = f"{ROW_PREFIX}{len(rows)}."
         if [nm[len(prefix):] if nm.startswith(prefix) else None for nm in names[i:i + width]] != list(ROW_FIELDS):
@@ -215,12 +196,55 @@ def _decode_rows(names: Sequence[str], v: np.ndarray, start: int, stamp_ns: int)
         j = i + width
         while j < len(names) and names[j].startswith(prefix + "theta."):
             j += 1
-        offset = v[i]
-        if not (offset >= 0 and offset == int(offset)):
-            raise MessageError(f"status {names[i]}={float(offset)!r} must be a whole number of ns >= 0")
-        rows.append(_step(stamp_ns - int(offset), v[i + 1:i + width], v[i + width:j], f"status row {len(rows)}"))
+        rows.append((i, slice(i + width, j)))
         i = j
-    return tuple(rows)
+    if rows and totals is None:
+        raise MessageError(f"status has {len(rows)} step rows and no totals")
+    return _Layout(totals, slice(n, end), tuple(rows))
+
+
+def _step(stamp_ns: int, values: np.ndarray, first: int, theta: slice, what: str) -> ControllerStatus:
+    """The step whose :data:`STATUS_FIELDS` start at ``values[first]`` (``what`` names it in errors)."""
+    v = values[first:first + len(STATUS_FIELDS)].tolist()
+    mode = _MODES_BY_CODE.get(int(v[0])) if math.isfinite(v[0]) else None
+    if mode is None:
+        raise MessageError(f"{what} mode code {v[0]!r} is not one of {sorted(_MODES_BY_CODE)}")
+    return ControllerStatus(
+        stamp_ns=stamp_ns, mode=mode, J=v[1], iterations=int(v[2]), converged=bool(v[3]), solve_time_us=v[4], u=v[5],
+        du=v[6], reference=v[7], error=v[8], trace_P=v[9], fallback=bool(v[10]), theta=tuple(values[theta].tolist()),
+    )
+
+
+def decode_status(msg: JointState | JointStateView) -> ControllerStatus:
+    """Inverse of :func:`encode_status`, for every layout; raises :class:`MessageError` on a foreign one.
+
+    ``msg`` may also be a :class:`~gpc_msgs_py.cdr.JointStateView` (a bag read without rclpy).
+    """
+    names = tuple(msg.name)
+    layout = _layout_of(names)
+    if len(msg.position) != len(names):
+        raise MessageError(f"status has {len(msg.position)} values for {len(names)} names")
+    v = np.asarray(msg.position, dtype=float)
+    stamp_ns = stamp_to_ns(msg.header.stamp)
+    totals = None
+    if layout.totals is not None:
+        a = v[layout.totals].tolist()
+        if not (a[0] >= 1 and a[0] == int(a[0])):
+            raise MessageError(f"status steps={float(a[0])!r} must be a whole number >= 1")
+        totals = StatusTotals(int(a[0]), a[1], a[2], int(a[3]), int(a[4]), int(a[5]), int(a[6]))
+    head = _step(stamp_ns, v, 0, layout.theta, "status")
+    if not layout.rows:
+        return replace(head, totals=totals)
+    assert totals is not None, "_layout_of refuses rows without totals"
+    if totals.steps != len(layout.rows):
+        raise MessageError(f"status has {len(layout.rows)} step rows for steps={totals.steps}")
+    rows = []
+    for k, (start, theta) in enumerate(layout.rows):
+        offset = float(v[start])
+        if not (offset >= 0 and offset == int(offset)):
+            raise MessageError(f"status {names[start]}={offset!r} must be a whole number of ns >= 0")
+        rows.append(_step(stamp_ns - int(offset), v, start + 1, theta, f"status row {k}"))
+    return replace(head, totals=totals, rows=tuple(rows))
 
 
 class StatusEncoder:
@@ -279,7 +303,7 @@ class StatusAggregator:
         self.serialized = serialized
         self._msg = JointState()
         self._names: dict[tuple[int, ...], tuple[list[str], JointStateCdr | None]] = {}
-        self._rows: list[tuple] = []  # type: ignore[type-arg]  # add()'s arguments, the mode as its code
+        self._rows: list[tuple[Any, ...]] = []  # add()'s arguments, the mode as its code, θ̂ copied
 
     def add(self, stamp_ns: int, mode: str, J: float, iterations: int, converged: bool, solve_time_us: float,
             u: float, du: float, reference: float, error: float, trace_P: float, fallback: bool,
@@ -331,8 +355,6 @@ class StatusAggregator:
 
     def _cache(self, key: tuple[int, ...]) -> tuple[list[str], JointStateCdr | None]:
         """The names (and serializer) of a message whose θ̂ lengths are ``key`` (last step, then each row)."""
-        names = [*STATUS_FIELDS, *AGGREGATE_FIELDS, *(f"theta.{i}" for i in range(key[0]))]
-        for k, n_theta in enumerate(key[1:]):
-            names += _row_names(k, n_theta)
+        names = _names_of(True, key[0], key[1:])
         entry = self._names[key] = (names, JointStateCdr(names) if self.serialized else None)
         return entry

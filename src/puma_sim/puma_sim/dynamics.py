@@ -137,6 +137,13 @@ class ArmDynamics:
         pose = pin.updateFramePlacement(self.model, self.data, self.flange_frame_id)
         return pose.rotation.copy(), pose.translation.copy()
 
+    def flange_pose_quaternion(self, q_rad: Sequence[float]) -> tuple[list[float], list[float]]:
+        """Position (m) and orientation as a unit quaternion ``(x, y, z, w)`` of the flange in the base frame."""
+        import pinocchio as pin
+
+        rot, pos = self.flange_pose(q_rad)
+        return pos.tolist(), pin.Quaternion(rot).coeffs().tolist()
+
     def flange_position(self, q_rad: Sequence[float]) -> np.ndarray:
         """Position (m) of the flange in the base frame."""
         return self.flange_pose(q_rad)[1]

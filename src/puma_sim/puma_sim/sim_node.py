@@ -80,7 +80,7 @@ from gpc_msgs_py.contract import (
     SIM_STATUS_NAME, TRUE_JOINT_STATES_TOPIC, SimDiag, node_fqn,
 )
 from gpc_msgs_py.errors import MessageError
-from gpc_msgs_py.cdr import JointStateCdr
+from gpc_msgs_py.cdr import JointStateCdr, PoseStampedCdr
 from gpc_msgs_py.messages import EffortCommandCdr, parse_effort_command
 from gpc_msgs_py.node_runtime import (
     ConfigError, Rejections, check_overrides, declare_parameters, run_node, wait_for_acks,
@@ -160,6 +160,7 @@ class PumaSimNode(Node):
         self._js_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, STATE_QOS)
         self._clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
         self._pose_pub = self.create_publisher(PoseStamped, FLANGE_POSE_TOPIC, STATE_QOS)
+        self._pose_cdr = PoseStampedCdr(self.base_frame)
         self._true_pub = self.create_publisher(JointState, TRUE_JOINT_STATES_TOPIC, STATE_QOS) if self.measurement_on else None
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS)
         if self.in_loop:
@@ -284,7 +285,7 @@ class PumaSimNode(Node):
             self._true_pub.publish(self._js_cdr.encode(t_ns, sim.q_rad.tolist(), sim.qd_rad.tolist(), effort))
         every = self.flange_pose_every
         if every > 0 and sim.step_index % every == 0:
-            self._publish_pose(sec, nsec)
+            self._publish_pose(t_ns)
         self._last_publish_s = now = self._now_s()
         self.stepper.state_published(now)
         if self._in_loop or self._observers:
@@ -321,18 +322,8 @@ class PumaSimNode(Node):
             self.rejections.reject(res.kind, res.detail)
         self._report_events(res.events)
 
-    def _publish_pose(self, sec: int, nsec: int) -> None:
-        import pinocchio as pin
-
-        rot, pos = self.dynamics.flange_pose(self.sim.q_rad)
-        quat = pin.Quaternion(rot)
-        msg = PoseStamped()
-        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
-        msg.header.frame_id = self.base_frame
-        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in pos)
-        msg.pose.orientation.x, msg.pose.orientation.y = float(quat.x), float(quat.y)
-        msg.pose.orientation.z, msg.pose.orientation.w = float(quat.z), float(quat.w)
-        self._pose_pub.publish(msg)
+    def _publish_pose(self, t_ns: int) -> None:
+        self._pose_pub.publish(self._pose_cdr.encode(t_ns, *self.dynamics.flange_pose_quaternion(self.sim.q_rad)))
 
     def _status(self) -> DiagnosticStatus:
         st = self.stepper

@@ -6,6 +6,8 @@ sizes bounded by the file size, chunk CRCs while reading. Anything wrong raises
 
 Deserialisation (``raw=False``) uses ``rclpy.serialization.deserialize_message`` with the message
 class imported from ``<pkg>.msg``; it is imported lazily, so raw reading needs no ROS at all.
+``sensor_msgs/JointState`` can instead be decoded without rclpy (``joint_state_views``), which
+:meth:`BagReader.joint_states` does.
 """
 from __future__ import annotations
 
@@ -29,6 +31,7 @@ from gpc_msgs_py.bag.errors import BagError, BagFormatError, BagTopicError
 from gpc_msgs_py.bag.qos import parse_qos_profiles
 from gpc_msgs_py.bag.schema import normalize_msgtype
 from gpc_msgs_py.bag.writer import RECOVERED_KEY
+from gpc_msgs_py.cdr import JointStateDecoder
 from gpc_msgs_py.contract import JOINT_STATE_TYPE
 from gpc_msgs_py.messages import stamp_to_ns
 
@@ -262,19 +265,21 @@ class BagReader:
     # -- public API -------------------------------------------------------------------------------
     @overload
     def messages(self, topics: Iterable[str] | None = None, *, raw: Literal[False] = False,
-                 ) -> Iterator[tuple[str, Any, int, int]]: ...
+                 joint_state_views: bool = False) -> Iterator[tuple[str, Any, int, int]]: ...
 
     @overload
     def messages(self, topics: Iterable[str] | None = None, *, raw: Literal[True],
-                 ) -> Iterator[tuple[str, bytes, int, int]]: ...
+                 joint_state_views: bool = False) -> Iterator[tuple[str, bytes, int, int]]: ...
 
     def messages(
-        self, topics: Iterable[str] | None = None, *, raw: bool = False,
+        self, topics: Iterable[str] | None = None, *, raw: bool = False, joint_state_views: bool = False,
     ) -> Iterator[tuple[str, Any, int, int]]:
         """Yield ``(topic, message or CDR bytes, log_time_ns, publish_time_ns)`` in log-time order.
 
         The message is an instance of the topic's generated ROS class (typed ``Any``: the generated
-        classes ship no type information); with ``raw=True`` it is the CDR ``bytes``.
+        classes ship no type information); with ``raw=True`` it is the CDR ``bytes``. With
+        ``joint_state_views=True`` a ``sensor_msgs/JointState`` comes as a
+        :class:`~gpc_msgs_py.cdr.JointStateView` (the same fields, numpy arrays), decoded without rclpy.
 
         Split files are merged by log time (ties keep file order).
         """
@@ -292,10 +297,14 @@ class BagReader:
             return
         from rclpy.serialization import deserialize_message
 
-        classes = {name: _message_class(t.msgtype) for name, t in self.topics.items() if wanted is None or name in wanted}
+        chosen = [name for name in self.topics if wanted is None or name in wanted]
+        views = {name: JointStateDecoder().decode for name in chosen
+                 if joint_state_views and self.topics[name].msgtype == JOINT_STATE_TYPE}
+        classes = {name: _message_class(self.topics[name].msgtype) for name in chosen if name not in views}
         for log_ns, topic, data, pub_ns in merged:
             try:
-                msg = deserialize_message(data, classes[topic])
+                view = views.get(topic)
+                msg = deserialize_message(data, classes[topic]) if view is None else view(data)
             except Exception as exc:
                 raise BagFormatError(f"bag {self.path}: message on {topic!r} at log time {log_ns} does not deserialise: {exc}") from None
             yield topic, msg, log_ns, pub_ns
@@ -316,7 +325,7 @@ class BagReader:
         t_ns: list[int] = []
         log_ns: list[int] = []
         rows: dict[str, list[Any]] = {"position": [], "velocity": [], "effort": []}
-        for k, (_t, msg, log, _pub) in enumerate(self.messages([topic])):
+        for k, (_t, msg, log, _pub) in enumerate(self.messages([topic], joint_state_views=True)):
             msg_names = tuple(msg.name)
             if names is None:
                 names = msg_names
