@@ -268,3 +268,32 @@ def test_without_a_reference_the_node_reports_error_every_second(rclpy_context, 
     assert "no reference trajectory received on /reference_trajectory; joint not controlled" in proc.output
     assert ("rejected the trajectory on /reference_trajectory: joint 'joint2' is not in the trajectory "
             "(joints=['joint1']): joint states are not answered") in proc.output
+
+
+def test_a_node_without_a_trajectory_subscribes_again_and_then_takes_one(rclpy_context, start_node) -> None:
+    """No trajectory message within RESUBSCRIBE_AFTER_S: a new reader (the latched history is sent to each
+    new reader); the trajectory published after that reaches the node through it."""
+    from gpc_controller.gpc_node import RESUBSCRIBE_AFTER_S
+
+    proc = start_node(_args())
+    h = _Harness(rclpy_context)
+    t0 = time.monotonic()
+    again = f"subscribing to {REFERENCE_TRAJECTORY_TOPIC} again"
+    wait_until(lambda: proc.output.count(again) >= 2, 4 * RESUBSCRIBE_AFTER_S + 20.0, "two re-subscriptions", h.spin)
+    assert time.monotonic() - t0 >= 2 * RESUBSCRIBE_AFTER_S - 1.0
+    assert re.search(r"no reference trajectory [\d.]+ s after start \(1 publisher\(s\) matched\): " + again,
+                     proc.output), proc.output
+    h.publish_hold(0.0)
+    stamp = 1_000_000
+
+    def answered() -> bool:
+        h.state_pub.publish(make_joint_state(["joint2"], stamp, position=[0.0]))
+        h.spin()
+        return any(stamp_to_ns(c.header.stamp) == stamp for c in h.cmds)
+
+    wait_until(answered, 20.0, "a command once the trajectory is there")
+    n = proc.output.count(again)
+    watch_until = time.monotonic() + RESUBSCRIBE_AFTER_S + 1.5  # with a trajectory, no more re-subscriptions
+    while time.monotonic() < watch_until:
+        h.spin()
+    assert proc.output.count(again) == n

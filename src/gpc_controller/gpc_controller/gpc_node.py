@@ -14,6 +14,9 @@ Behaviour
 - Until a reference trajectory for its joint has arrived on ``/reference_trajectory`` the node does
   not answer states; it reports ERROR in ``/diagnostics`` every second with the reason, and logs it
   (throttled). A newer trajectory replaces the old one; one that lacks the node's joint is rejected.
+  A node started late (a respawned controller) gets the latched trajectory from its publisher's
+  history; should no trajectory message arrive within :data:`RESUBSCRIBE_AFTER_S`, the node subscribes
+  again (a new reader is sent the history anew) and logs it, every :data:`RESUBSCRIBE_AFTER_S`.
 - Each ``/joint_states`` message is validated and given to the per-state core
   :class:`~gpc_controller.joint_loop.JointLoop` (shared with the offline engine). A new stamp is
   stepped and answered on ``/effort_commands`` stamped with the state's stamp, plus a status message
@@ -37,6 +40,7 @@ Behaviour
 from __future__ import annotations
 
 import sys
+import time
 from typing import Any, Callable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -63,6 +67,8 @@ from gpc_msgs_py.status import StatusAggregator
 from gpc_msgs_py.trajectory import ReferenceTrajectory, TrajectoryError
 
 
+RESUBSCRIBE_AFTER_S = 3.0
+"""Seconds without a reference trajectory after which a node with its own process subscribes to it again."""
 CLOSE_ACK_TIMEOUT_S = 1.0
 """How long :meth:`GPCNode.close` waits for the subscribers (the recorder) to take the last status."""
 
@@ -114,7 +120,9 @@ class GPCNode(Node):
         self._cmd_pub = None if self.in_loop else self.create_publisher(JointState, EFFORT_COMMANDS_TOPIC, COMMAND_QOS)
         self._status_pub = self.create_publisher(JointState, status_topic(self._joint), STATUS_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS)
-        self.create_subscription(JointTrajectory, REFERENCE_TRAJECTORY_TOPIC, self._on_trajectory, LATCHED_QOS)
+        self._trajectory_sub = self._subscribe_trajectory()
+        self._started_s = self._subscribed_s = time.monotonic()
+        self._trajectories_received = 0
         if not self.in_loop:
             self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_state, STATE_QOS)
         self.create_timer(1.0, self._on_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -169,6 +177,7 @@ class GPCNode(Node):
 
     # -- topics --------------------------------------------------------------------------------
     def _on_trajectory(self, msg: JointTrajectory) -> None:
+        self._trajectories_received += 1
         try:
             traj = ReferenceTrajectory.from_msg(msg)
             index = traj.joint_index(self._joint)
@@ -267,10 +276,30 @@ class GPCNode(Node):
         self._publish_pending_status()
         self._status_pub.wait_for_all_acked(Duration(seconds=CLOSE_ACK_TIMEOUT_S))
 
+    def _subscribe_trajectory(self) -> Any:
+        return self.create_subscription(JointTrajectory, REFERENCE_TRAJECTORY_TOPIC, self._on_trajectory, LATCHED_QOS)
+
+    def _resubscribe_if_late(self) -> None:
+        """Subscribe to the trajectory again when no message came for :data:`RESUBSCRIBE_AFTER_S` (a lost latched sample).
+
+        Only a node in its own process: in-loop nodes start with the trajectory publisher in one
+        process and one executor.
+        """
+        now = time.monotonic()
+        if self.in_loop or self._trajectories_received or now - self._subscribed_s < RESUBSCRIBE_AFTER_S:
+            return
+        matched = self._trajectory_sub.get_publisher_count()
+        self.get_logger().warning(f"no reference trajectory {now - self._started_s:.1f} s after start ({matched} "
+                                  f"publisher(s) matched): subscribing to {REFERENCE_TRAJECTORY_TOPIC} again")
+        self.destroy_subscription(self._trajectory_sub)
+        self._trajectory_sub = self._subscribe_trajectory()
+        self._subscribed_s = now
+
     def _on_diagnostics(self) -> None:
         loop = self._loop
         cfg = loop.config
         if not loop.has_reference:
+            self._resubscribe_if_late()
             level, message = DiagnosticStatus.ERROR, f"{self._no_reference}; joint not controlled"
             self.get_logger().error(message, throttle_duration_sec=5.0)
         elif loop.fallbacks or self._rejections.total:
