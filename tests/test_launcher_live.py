@@ -159,7 +159,8 @@ def test_killed_trajectory_publisher_and_controller_are_respawned(exe: Path, tmp
 
 def test_a_node_dying_beyond_its_respawns_fails_the_run(exe: Path, tmp_path: Path) -> None:
     out = tmp_path / "exp"
-    proc, log = launch(exe, out, "--mode", "nr", "--duration", "30", "--respawn-max", "1", "--respawn-delay", "0.5")
+    proc, log = launch(exe, out, "--mode", "nr", "--duration", "30", "--respawn-max", "1", "--respawn-delay", "0.5",
+                       "--no-report")
     try:
         wait_for_line(proc, log, r"sim t = ")
         first = pids(out)["/gpc/joint3"]
@@ -210,7 +211,7 @@ def test_stray_controller_before_the_start_is_an_intruder(exe: Path, tmp_path: P
 def test_stray_controller_during_the_run_is_an_intruder(exe: Path, tmp_path: Path, ros_domain: int,
                                                         start_node: Callable[..., NodeProcess]) -> None:
     out = tmp_path / "exp"
-    proc, log = launch(exe, out, "--mode", "nr", "--duration", "30", "--domain-id", str(ros_domain))
+    proc, log = launch(exe, out, "--mode", "nr", "--duration", "30", "--domain-id", str(ros_domain), "--no-report")
     try:
         wait_for_line(proc, log, r"sim t = ")
         stray_controller(start_node, "joint7", "joint3")
@@ -272,7 +273,8 @@ def test_start_timeout(exe: Path, tmp_path: Path) -> None:
 
 def test_stall_timeout(exe: Path, tmp_path: Path) -> None:
     out = tmp_path / "exp"
-    proc, log = launch(exe, out, "--mode", "nr", "--duration", "30", "--stall-timeout", "3", "--grace", "3")
+    proc, log = launch(exe, out, "--mode", "nr", "--duration", "30", "--stall-timeout", "3", "--grace", "3",
+                       "--no-report")
     try:
         wait_for_line(proc, log, r"sim t = ")
         sim = pids(out)["/puma_sim"]

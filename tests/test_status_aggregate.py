@@ -184,3 +184,14 @@ def test_rows_without_totals_are_not_encoded() -> None:
     row = ControllerStatus(1, "nr", 0, 0, True, 1, 0, 0, 0, 0, 0, False, ())
     with pytest.raises(MessageError, match="1 step rows needs their totals"):
         encode_status(replace(row, rows=(row,)))
+
+
+@pytest.mark.parametrize("every", [1, 10])
+def test_prepare_changes_no_byte(every: int) -> None:
+    steps = random_steps(2 * every + 3)
+    plain, prepared = StatusAggregator(every, serialized=True), StatusAggregator(every, serialized=True)
+    prepared.prepare(4)
+    prepared.prepare(4)  # idempotent
+    out_plain = [plain.add(*a) for a in steps] + [plain.flush()]
+    out_prepared = [prepared.add(*a) for a in steps] + [prepared.flush()]
+    assert out_prepared == out_plain and any(m is not None for m in out_plain)

@@ -52,6 +52,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from gpc_controller import kernels
 from gpc_controller.controller import GPCConfigError
 from gpc_controller.limits import EffortLimitError, load_robot_limits
 from gpc_controller.parameters import PARAMETERS, joint_loop_from_parameters
@@ -71,6 +72,21 @@ RESUBSCRIBE_AFTER_S = 3.0
 """Seconds without a reference trajectory after which a node with its own process subscribes to it again."""
 CLOSE_ACK_TIMEOUT_S = 1.0
 """How long :meth:`GPCNode.close` waits for the subscribers (the recorder) to take the last status."""
+
+
+_kernels_loaded = False
+
+
+def _load_kernels() -> None:
+    """Load every compiled kernel of the controller into this process, once (:func:`kernels.warm`).
+
+    numba loads a cached kernel at its first call, some ms each: done here, before the run, rather
+    than in the first steps, where it cost a real-time run about 200 missed 1 ms deadlines.
+    """
+    global _kernels_loaded
+    if not _kernels_loaded:
+        kernels.warm()
+        _kernels_loaded = True
 
 
 class GPCNode(Node):
@@ -103,6 +119,7 @@ class GPCNode(Node):
         check_overrides(self, kwargs.get("cli_args"))
         self._loop = loop
         cfg = loop.config
+        _load_kernels()
         self.add_on_set_parameters_callback(self._on_set)
 
         self._rejections = Rejections(self)
@@ -115,7 +132,7 @@ class GPCNode(Node):
         self._names = [self._joint]
         # Messages serialized directly, not built (building one costs more than the solve): gpc_msgs_py.cdr.
         self._cmd_cdr = EffortCommandCdr(self._names)
-        self._status = StatusAggregator(int(self.get_parameter("status_every").value), serialized=True)
+        self._status = self._status_aggregator(int(self.get_parameter("status_every").value))
 
         self._cmd_pub = None if self.in_loop else self.create_publisher(JointState, EFFORT_COMMANDS_TOPIC, COMMAND_QOS)
         self._status_pub = self.create_publisher(JointState, status_topic(self._joint), STATUS_QOS)
@@ -129,6 +146,12 @@ class GPCNode(Node):
         self.get_logger().info(f"GPC for {self._joint}: mode={cfg.mode} N1={cfg.N1} N2={cfg.N2} Nu={cfg.Nu} "
                                f"adapt={cfg.adapt} u in [{cfg.u_min:g}, {cfg.u_max:g}] N m "
                                f"(actuator limit {self._limits[self._joint]:g} N m)")
+
+    def _status_aggregator(self, every: int) -> StatusAggregator:
+        status = StatusAggregator(every, serialized=True)
+        cfg = self._loop.config
+        status.prepare(len(cfg.a) + len(cfg.b))  # theta: -a1..-a_na, b0..b_nb (eq. 13)
+        return status
 
     # -- counters (read by tests and diagnostics) ------------------------------------------------
     @property
@@ -170,7 +193,7 @@ class GPCNode(Node):
             self._loop.reconfigure(cand.config)
             if every is not None and every != self._status.every:
                 self._publish_pending_status()
-                self._status = StatusAggregator(int(every), serialized=True)
+                self._status = self._status_aggregator(int(every))
 
         self.call_in_loop(apply)
         return SetParametersResult(successful=True)

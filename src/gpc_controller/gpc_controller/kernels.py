@@ -1244,15 +1244,17 @@ def ensure_loaded() -> None:
 
 
 def warm() -> None:
-    """Compile every kernel (numba caches them on disk) by running one small RLS and one N-R loop."""
-    from gpc_controller.controller import GPCConfig, JointGPC
+    """Compile every kernel (numba caches them on disk), or load it from the cache, by running small N-R
+    and RLS loops: the RLS one also through a dead zone, so that its quiet model's path runs too."""
+    from gpc_controller.controller import QUIET_STEPS, GPCConfig, JointGPC
 
     for cfg in (GPCConfig(mode="nr", Nu=3, N2=20, t=(-1.8, 0.81), u_min=-1.0, u_max=1.0),
                 GPCConfig(mode="rls", Nu=3, N2=20, t=(-1.8, 0.81), u_min=-1.0, u_max=1.0),
+                GPCConfig(mode="rls", Nu=3, N2=20, u_min=-1.0, u_max=1.0, rls_dead_zone=1.0),
                 GPCConfig(mode="nr", adapt=True, Nu=4, N2=20)):
         ctl = JointGPC(cfg)
         yr = np.full(cfg.N2, 0.5)
-        for _ in range(30):
+        for _ in range(QUIET_STEPS + 10):
             ctl.step(0.0, yr)
 
 

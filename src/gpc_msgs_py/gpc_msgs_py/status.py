@@ -319,6 +319,13 @@ class StatusAggregator:
             return None
         return self._emit()
 
+    def prepare(self, n_theta: int) -> None:
+        """Build the names (and serializer) of a whole message whose steps all have a θ̂ of ``n_theta``
+        now, not at the first :meth:`add` that completes one (with 10 steps, 0.2 ms per joint)."""
+        key = (n_theta,) if self.every == 1 else (n_theta,) * (self.every + 1)
+        if key not in self._names:
+            self._cache(key)
+
     def flush(self) -> JointState | bytes | None:
         """The message of the steps added since the last one returned, or ``None`` if there are none."""
         return self._emit() if self._rows else None

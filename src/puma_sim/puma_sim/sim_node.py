@@ -52,6 +52,7 @@ serialises it with the executor's callbacks.
 """
 from __future__ import annotations
 
+import gc
 import math
 import os
 import queue
@@ -161,6 +162,7 @@ class PumaSimNode(Node):
         self._clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
         self._pose_pub = self.create_publisher(PoseStamped, FLANGE_POSE_TOPIC, STATE_QOS)
         self._pose_cdr = PoseStampedCdr(self.base_frame)
+        self.dynamics.flange_pose_quaternion(self.sim.q_rad)  # imports pinocchio now, not in the first step (80 ms)
         self._true_pub = self.create_publisher(JointState, TRUE_JOINT_STATES_TOPIC, STATE_QOS) if self.measurement_on else None
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS)
         if self.in_loop:
@@ -681,6 +683,10 @@ class PumaSimNode(Node):
         dt = self.sim.dt_s
         if not st.lockstep:
             self._enter_realtime_scheduling()
+            # Objects made so far (nodes, models, kernels) are never garbage: out of the collector's
+            # reach, a full collection in the run does not walk them (it cost a 25 ms stall).
+            gc.collect()
+            gc.freeze()
         next_diag_s = self._now_s() + 1.0
         while not self.done and not should_stop():
             self._drain_calls()
@@ -690,7 +696,8 @@ class PumaSimNode(Node):
                 self._publish_diagnostics()
             if self._finished_at is not None or not st.started:
                 self._on_watchdog()
-                time.sleep(WATCHDOG_PERIOD_S)
+                if not st.started or self._finished_at is not None:
+                    time.sleep(WATCHDOG_PERIOD_S)
                 continue
             if not st.lockstep:
                 self._realtime_steps()
