@@ -80,8 +80,8 @@ _kernels_loaded = False
 def _load_kernels() -> None:
     """Load every compiled kernel of the controller into this process, once (:func:`kernels.warm`).
 
-    numba loads a cached kernel at its first call, some ms each: done here, before the run, rather
-    than in the first steps, where it cost a real-time run about 200 missed 1 ms deadlines.
+    numba loads a cached kernel at its first call; loading them all at the node's start keeps that
+    out of the run's first steps (and out of a real-time run's deadlines).
     """
     global _kernels_loaded
     if not _kernels_loaded:

@@ -321,7 +321,7 @@ class StatusAggregator:
 
     def prepare(self, n_theta: int) -> None:
         """Build the names (and serializer) of a whole message whose steps all have a θ̂ of ``n_theta``
-        now, not at the first :meth:`add` that completes one (with 10 steps, 0.2 ms per joint)."""
+        now, not at the first :meth:`add` that completes one (in the run)."""
         key = (n_theta,) if self.every == 1 else (n_theta,) * (self.every + 1)
         if key not in self._names:
             self._cache(key)

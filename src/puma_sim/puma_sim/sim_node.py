@@ -162,7 +162,7 @@ class PumaSimNode(Node):
         self._clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
         self._pose_pub = self.create_publisher(PoseStamped, FLANGE_POSE_TOPIC, STATE_QOS)
         self._pose_cdr = PoseStampedCdr(self.base_frame)
-        self.dynamics.flange_pose_quaternion(self.sim.q_rad)  # imports pinocchio now, not in the first step (80 ms)
+        self.dynamics.flange_pose_quaternion(self.sim.q_rad)  # imports pinocchio now, not in the first step
         self._true_pub = self.create_publisher(JointState, TRUE_JOINT_STATES_TOPIC, STATE_QOS) if self.measurement_on else None
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS)
         if self.in_loop:
@@ -684,7 +684,7 @@ class PumaSimNode(Node):
         if not st.lockstep:
             self._enter_realtime_scheduling()
             # Objects made so far (nodes, models, kernels) are never garbage: out of the collector's
-            # reach, a full collection in the run does not walk them (it cost a 25 ms stall).
+            # reach, a full collection in the run does not walk them all (a stall of the loop).
             gc.collect()
             gc.freeze()
         next_diag_s = self._now_s() + 1.0
