@@ -80,8 +80,10 @@ _kernels_loaded = False
 def _load_kernels() -> None:
     """Load every compiled kernel of the controller into this process, once (:func:`kernels.warm`).
 
-    numba loads a cached kernel at its first call; loading them all at the node's start keeps that
-    out of the run's first steps (and out of a real-time run's deadlines).
+    numba loads a cached kernel at its first call; an in-loop node (the composed layout, the one that
+    runs in real time at 1 kHz) loads them all at its start, which keeps that out of the run's first
+    steps and deadlines. A node in its own process loads each at its first call, and so starts (and is
+    respawned) sooner.
     """
     global _kernels_loaded
     if not _kernels_loaded:
@@ -119,7 +121,8 @@ class GPCNode(Node):
         check_overrides(self, kwargs.get("cli_args"))
         self._loop = loop
         cfg = loop.config
-        _load_kernels()
+        if self.in_loop:
+            _load_kernels()
         self.add_on_set_parameters_callback(self._on_set)
 
         self._rejections = Rejections(self)
