@@ -112,9 +112,15 @@ def test_progress_line_on_a_terminal(exe: Path, tmp_path: Path) -> None:
 # ------------------------------------------------------------------------------------ respawn
 
 
+RESPAWN_UNCONTROLLED_S = "3.5"
+"""``--max-uncontrolled`` of the respawn runs: the simulator steps on while a controller restarts (6 to 9 s
+of wall on a loaded 2-core machine), and at the lockstep's real-time factor there (0.2 to 0.36) that is
+more than the default 2 s of simulated time."""
+
+
 def test_killed_controller_is_respawned_and_the_run_completes(exe: Path, tmp_path: Path) -> None:
     out = tmp_path / "exp"
-    proc, log = launch(exe, out, "--mode", "nr", "--duration", "4")
+    proc, log = launch(exe, out, "--mode", "nr", "--duration", "4", "--max-uncontrolled", RESPAWN_UNCONTROLLED_S)
     try:
         wait_for_line(proc, log, r"sim t = ")
         os.kill(pids(out)["/gpc/joint3"], signal.SIGKILL)
@@ -137,7 +143,7 @@ def test_killed_controller_is_respawned_and_the_run_completes(exe: Path, tmp_pat
 
 def test_killed_trajectory_publisher_and_controller_are_respawned(exe: Path, tmp_path: Path) -> None:
     out = tmp_path / "exp"
-    proc, log = launch(exe, out, "--mode", "nr", "--duration", "4")
+    proc, log = launch(exe, out, "--mode", "nr", "--duration", "4", "--max-uncontrolled", RESPAWN_UNCONTROLLED_S)
     try:
         wait_for_line(proc, log, r"sim t = ")
         running = pids(out)
