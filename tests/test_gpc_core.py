@@ -91,7 +91,7 @@ def _camacho_law(w: float, n: int) -> tuple[np.ndarray, np.ndarray]:
 def test_closed_loop_step_matches_hand_written_law(mode: str) -> None:
     n = 40
     y_ref, u_ref = _camacho_law(1.0, n)
-    cfg = GPCConfig(mode=mode, N1=1, N2=3, Nu=3, lam=0.8, a=(-0.8,), b=(0.4, 0.6),
+    cfg = GPCConfig(mode=mode, N1=1, N2=3, Nu=3, lam=0.8, a=(-0.8,), b=(0.4, 0.6), terminal="none",
                     u_min=-1e3, u_max=1e3, nr_s=1e-12, rls_forgetting=1.0, rls_dead_zone=1e9)
     ctl = JointGPC(cfg)
     y = np.zeros(n + 1)
@@ -145,7 +145,7 @@ def test_lambda_per_step_weights_moves() -> None:
     du, J = analytic_increments(p.G, lam, np.zeros(3), np.ones(3))
     expect = np.linalg.solve(p.G.T @ p.G + np.diag(lam), p.G.T @ np.ones(3))
     np.testing.assert_allclose(du, expect, rtol=1e-12)
-    ctl = JointGPC(GPCConfig(mode="rls", N2=3, Nu=3, lam=tuple(lam), a=(-0.8,), b=(0.4, 0.6)))
+    ctl = JointGPC(GPCConfig(mode="rls", N2=3, Nu=3, lam=tuple(lam), a=(-0.8,), b=(0.4, 0.6), terminal="none"))
     assert ctl.step(0.0, np.ones(3)).u_nm == pytest.approx(expect[0], rel=1e-9)
 
 
@@ -258,7 +258,7 @@ def test_nonfinite_solver_result_falls_back_to_clipped_analytic_law(monkeypatch:
         init(self, *args[:-1], 0)  # type: ignore[arg-type]  # max_iter = 0: the cost is never evaluated (NaN)
 
     monkeypatch.setattr(NewtonRaphson, "__init__", no_iterations)
-    ctl = JointGPC(GPCConfig(mode="nr", u_min=-5.0, u_max=5.0), compiled=compiled)
+    ctl = JointGPC(GPCConfig(mode="nr", u_min=-5.0, u_max=5.0, terminal="none"), compiled=compiled)
     st = ctl.step(0.0, np.full(10, 1.0))
     assert st.fallback and not st.converged
     p = predictor_matrices(CARIMAModel((-2.0, 1.0), (1e-7, 1e-7)), 1, 10, 2)

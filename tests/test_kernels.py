@@ -175,7 +175,9 @@ def test_compiled_step_equals_reference_step(name: str) -> None:
     fast = _closed_loop(cfg, True)
     ref = _closed_loop(cfg, False)
     if cfg.mode == "nr":
-        np.testing.assert_array_equal(fast, ref)
+        # J (column 2) ends in r'r, a BLAS ddot whose rounding depends on how numpy and numba align r
+        np.testing.assert_array_equal(np.delete(fast, 2, axis=1), np.delete(ref, 2, axis=1))
+        np.testing.assert_allclose(fast[:, 2], ref[:, 2], rtol=1e-13, atol=0.0)
     else:
         # eq. (10) by a plain Cholesky instead of LAPACK's: rounding, fed back through the estimator
         np.testing.assert_allclose(fast, ref, rtol=1e-8, atol=1e-12)
@@ -192,7 +194,11 @@ def test_compiled_and_reference_steps_fall_back_alike(mode: str, w: float) -> No
         bad = np.full(10, 1e-3)
         bad[3] = w
         steps.append([(st.u_nm, st.J, st.fallback, st.converged) for st in (ctl.step(0.0, bad), ctl.step(0.0, bad))])
-    assert steps[0] == steps[1]
+    if mode == "nr":
+        assert steps[0] == steps[1]
+    else:  # eq. (10) by a plain Cholesky in the kernel, LAPACK's in the reference: rounding
+        for fast, ref in zip(*steps):
+            assert fast[2:] == ref[2:] and fast[:2] == pytest.approx(ref[:2], rel=1e-12)
 
 
 @pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1", reason="already the interpreted run")

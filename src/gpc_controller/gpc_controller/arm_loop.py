@@ -191,7 +191,7 @@ def fused_steps(stamp_ns: int, y: np.ndarray, effort: np.ndarray, active: np.nda
                     tp = afs[2: 3 + nt]
                     kernels.adaptive_solve(theta, aiv[kernels.AI_NA], aiv[kernels.AI_D], tp, _vec(a, d, _A_YF),
                                            _vec(a, d, _A_DUF), yr[1:], N1, N2, afs[3 + nt: 3 + nt + G.shape[1]],
-                                           u0, afs[0], afs[1], G, f, o)
+                                           u0, afs[0], afs[1], G, f, o, afs[3 + nt + G.shape[1]:])
         t1 = kernels.monotonic_ns()
         u = o[0]
         fst[i, _F_DY] = yi - last_y

@@ -29,6 +29,7 @@ from gpc_controller.minimizers import (
 from gpc_controller.predictor import free_response_matrix, free_response_t, predictor_matrices, step_response_fast
 from gpc_controller.rls import RLSEstimator
 from gpc_controller.errors import SolverError
+from gpc_controller.terminal import TERMINALS, append_terminal, terminal_factor, terminal_rows
 
 __all__ = ["GPCConfig", "GPCConfigError", "GPCStep", "JointGPC", "MAX_HORIZON", "MODES", "QUIET_STEPS"]
 
@@ -48,7 +49,16 @@ class GPCConfig:
     N1, N2, Nu : int
         Costing horizons and control horizon of eq. (4): ``1 <= N1 <= N2``, ``1 <= Nu <= N2``.
     lam : float or tuple of float
-        lambda(j) of eq. (4): one value, or one per future move ``j = 1..Nu``; each > 0.
+        lambda(j) of eq. (4): one value, or one per future move ``j = 1..Nu``; each > 0. Absolute
+        (rad^2/(N m)^2), or relative to the model's gain when ``lam_relative``.
+    lam_relative : bool
+        ``lam`` is relative: the weight of eq. (4) is ``lam * B(1)^2``, with ``B(1) = b0 + .. + b_nb``
+        the gain of the configured model from an input increment to the output's ``Delta A`` response
+        (for the double integrator, ``dt^2 / J``). The loop of a double integrator then depends on
+        ``lam`` only, not on the joint's inertia, so one number tunes every joint alike.
+    terminal : {"lq", "none"}
+        ``lq``: eq. (4) plus the LQ cost-to-go beyond N2 (:mod:`gpc_controller.terminal`), which makes
+        the nominal loop stable for every weight and horizon; ``none``: eq. (4) as printed.
     a, b, delay
         Model of eq. (2) (the fixed model in N-R mode without adaptation, the RLS prior otherwise).
     t : tuple of float
@@ -72,6 +82,9 @@ class GPCConfig:
         Dead zone on the a-priori error of eq. (18), rad; 0 disables.
     rls_b0_min_ratio : float
         b0 projection bound as a fraction of ``|b0_prior|``; 0 disables.
+    rls_scaled_prior : bool
+        ``P(0) = diag(1, .., b0^2, ..) / rls_delta`` (the same relative uncertainty on every coefficient)
+        instead of the paper's ``I / rls_delta`` (:class:`~gpc_controller.rls.RLSEstimator`).
     nr_s : float
         Barrier weight s of eqs. (24)-(25) (> 0; without the barrier N-R has nothing that holds a
         saturated input at its limit).
@@ -87,6 +100,8 @@ class GPCConfig:
     N2: int = 10
     Nu: int = 2
     lam: float | tuple[float, ...] = 1e-3
+    lam_relative: bool = False
+    terminal: str = "lq"
     a: tuple[float, ...] = (-2.0, 1.0)
     b: tuple[float, ...] = (1e-7, 1e-7)
     delay: int = 0
@@ -100,6 +115,7 @@ class GPCConfig:
     rls_trace_max: float = 0.0
     rls_dead_zone: float = 1e-12
     rls_b0_min_ratio: float = 0.1
+    rls_scaled_prior: bool = False
     nr_s: float = 1e-8
     nr_eps: float = 1e-7
     nr_max_iter: int = 20
@@ -107,13 +123,18 @@ class GPCConfig:
     nr_barrier_eps: float = 1e-6
 
     def lam_vector(self) -> np.ndarray:
-        """lambda(j), ``j = 1..Nu``, as an array."""
+        """The absolute lambda(j) of eq. (4), ``j = 1..Nu``, as an array (``lam * B(1)^2`` if relative)."""
         if isinstance(self.lam, (tuple, list, np.ndarray)):
-            lam = tuple(float(x) for x in self.lam)
-            if len(lam) == 1:
-                return np.full(self.Nu, lam[0])
-            return np.array(lam, dtype=float)
-        return np.full(self.Nu, float(self.lam))
+            lam = np.array([float(x) for x in self.lam], dtype=float)
+            if lam.size == 1:
+                lam = np.full(self.Nu, lam[0])
+        else:
+            lam = np.full(self.Nu, float(self.lam))
+        return lam * self.lam_scale() if self.lam_relative else lam
+
+    def lam_scale(self) -> float:
+        """``B(1)^2`` of the configured model: what a relative ``lam`` is multiplied by."""
+        return float(sum(float(x) for x in self.b)) ** 2
 
     def t_poly(self) -> list[float]:
         """``[1, t1, ..., t_nt]``."""
@@ -166,6 +187,9 @@ class GPCConfig:
             raise GPCConfigError(f"N2={self.N2} must be > delay={model.delay} (else no output is affected)")
         if model.b[0] == 0.0:
             raise GPCConfigError(f"b0={model.b[0]} must be non-zero (a zero prior deadlocks the loop; use delay for dead time)")
+        if self.lam_relative and self.lam_scale() == 0.0:
+            raise GPCConfigError(f"lambda relative to B(1)^2 needs B(1) != 0, but b={list(model.b)} sums to 0")
+        self._validate_terminal(model, lam)
         t = tuple(self.t)
         if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in t):
             raise GPCConfigError(f"t={list(t)} must be finite numbers")
@@ -200,6 +224,29 @@ class GPCConfig:
                 raise GPCConfigError(f"{name}={v} must be finite and > 0")
         if self.nr_max_iter < 1:
             raise GPCConfigError(f"nr_max_iter={self.nr_max_iter} must be >= 1")
+
+    def _validate_terminal(self, model: CARIMAModel, lam: np.ndarray) -> None:
+        if self.terminal not in TERMINALS:
+            raise GPCConfigError(f"terminal={self.terminal!r} must be one of {list(TERMINALS)}")
+        if self.terminal == "none":
+            return
+        if self.N2 - model.na < self.N1:
+            raise GPCConfigError(f"terminal='lq' needs N2 - na >= N1 (the errors at N2-na..N2 are costed), "
+                                 f"but N2={self.N2}, na={model.na}, N1={self.N1}")
+        if self.N2 < self.Nu + model.n_past_du:
+            raise GPCConfigError(f"terminal='lq' needs N2 >= Nu + nb + delay = {self.Nu + model.n_past_du} (the "
+                                 f"moves are zero at N2), but N2={self.N2}")
+        try:
+            self.terminal_factor()
+        except SolverError as exc:
+            raise GPCConfigError(f"terminal='lq': {exc} (lambda={float(lam[-1]):.3g}, b={list(model.b)})") from None
+
+    def terminal_factor(self) -> np.ndarray | None:
+        """The factor ``R`` of the terminal cost (:func:`~gpc_controller.terminal.terminal_factor`) for
+        the configured model and the last move's weight; ``None`` with ``terminal='none'``."""
+        if self.terminal == "none":
+            return None
+        return terminal_factor(self.model(), float(self.lam_vector()[-1]))
 
 
 @dataclass
@@ -243,10 +290,10 @@ class _Fixed:
     ``r = f - w`` (for J).
     """
 
-    def __init__(self, cfg: GPCConfig, model: CARIMAModel, n_yf: int, n_duf: int) -> None:
+    def __init__(self, cfg: GPCConfig, model: CARIMAModel, n_yf: int, n_duf: int,
+                 terminal: np.ndarray | None) -> None:
         pred = predictor_matrices(model, cfg.N1, cfg.N2, cfg.Nu)
         lam = cfg.lam_vector()
-        H, Q, R1, v0 = quadratic_in_u(pred.G, lam)
         tp = cfg.t_poly()
         if len(tp) == 1 and n_yf >= model.na + 1 and n_duf >= model.n_past_du:
             Fh = np.zeros((pred.G.shape[0], n_yf + n_duf))
@@ -257,9 +304,15 @@ class _Fixed:
         nw = pred.G.shape[0]
         nu = cfg.Nu
         n_h = n_yf + n_duf
-        g1 = pred.G[:, 0]
-        # r = f - w = [Fh, -I, 0] z
+        # r = f - w = [Fh, -I, 0] z; the terminal cost adds the rows S r (and S G to G)
         Rz = np.hstack((Fh, -np.eye(nw), np.zeros((nw, 1))))
+        G = pred.G
+        if terminal is not None:
+            S, _cols = terminal_rows(terminal, cfg.N1, cfg.N2)
+            G = np.vstack((G, S @ G))
+            Rz = np.vstack((Rz, S @ Rz))
+        H, Q, R1, v0 = quadratic_in_u(G, lam)
+        g1 = G[:, 0]
         Cz = R1 @ Rz
         Cz[:, -1] = -v0
         Qf = CholeskyFactor(Q)
@@ -268,7 +321,7 @@ class _Fixed:
         self.z = np.zeros(n_h + nw + 1)
         self.n_h = n_h
         self.nu = nu
-        self.G = pred.G
+        self.G = G
         self.g1 = np.ascontiguousarray(g1)
         self.Fh = Fh
         self.H11 = float(H[0, 0])
@@ -276,7 +329,7 @@ class _Fixed:
         self.R1 = R1
         self.v0 = v0
         # first row of (G'G + Lambda)^-1 G' by a Cholesky solve (the analytic law's gain)
-        self.k1 = np.ascontiguousarray(CholeskyFactor(H).solve(np.ascontiguousarray(pred.G.T))[0])
+        self.k1 = np.ascontiguousarray(CholeskyFactor(H).solve(np.ascontiguousarray(G.T))[0])
         self.nr = NewtonRaphson(Q, cfg.u_min, cfg.u_max, cfg.nr_s, cfg.nr_barrier_eps, cfg.nr_eps,
                                 cfg.nr_floor, cfg.nr_max_iter)
         th = model.theta()
@@ -331,7 +384,8 @@ class JointGPC:
         self._tc_a = np.array(self._tc)
         self._t_sum = sum(self._tp)
         self._n_yf, self._n_duf = _history_lengths(model, len(self._tc))
-        self._fixed = _Fixed(cfg, model, self._n_yf, self._n_duf)
+        self._terminal = cfg.terminal_factor()
+        self._fixed = _Fixed(cfg, model, self._n_yf, self._n_duf, self._terminal)
         self._nr = self._fixed.nr
         self._u_min = float(cfg.u_min)
         self._u_max = float(cfg.u_max)
@@ -343,19 +397,23 @@ class JointGPC:
         trace_max = float(cfg.rls_trace_max) if cfg.rls_trace_max else None
         if est is None or est.n != theta0.size or est.na != model.na:
             est = RLSEstimator(theta0, model.na, cfg.rls_forgetting, cfg.rls_delta, trace_max, cfg.rls_dead_zone,
-                               cfg.rls_b0_min_ratio)
+                               cfg.rls_b0_min_ratio, cfg.rls_scaled_prior)
         else:
-            est.retune(theta0, cfg.rls_forgetting, cfg.rls_delta, trace_max, cfg.rls_dead_zone, cfg.rls_b0_min_ratio)
+            est.retune(theta0, cfg.rls_forgetting, cfg.rls_delta, trace_max, cfg.rls_dead_zone, cfg.rls_b0_min_ratio,
+                       cfg.rls_scaled_prior)
         self._estimator = est
         self._trace_fixed = est.trace_P  # the estimator does not run with a fixed model
         self._cache: _Fixed | None = None
         self._quiet = 0
         nw = self._N2 - self._N1 + 1
-        self._G = np.zeros((nw, self._Nu))
-        self._f = np.zeros(nw)
+        n_term = 0 if self._terminal is None else self._terminal.shape[0]
+        # rows N1..N2 of eq. (8), then the terminal rows
+        self._G = np.zeros((nw + n_term, self._Nu))
+        self._f = np.zeros(nw + n_term)
         self._out = np.zeros(7)  # u, du, J, fallback, iterations, converged, trace(P)
+        self._rt = np.zeros(0) if self._terminal is None else np.ascontiguousarray(self._terminal.ravel())
         self._apacked = kernels.pack_adaptive(self._tp_a, self._lam, self._u_min, self._u_max, self._d, self._na,
-                                              self._N1, self._N2)
+                                              self._N1, self._N2, self._rt)
 
     def reconfigure(self, config: GPCConfig) -> None:
         """Apply a new configuration between steps, bumplessly.
@@ -505,11 +563,12 @@ class JointGPC:
             theta = est.theta.copy()
             if self._rls_mode:
                 kernels.adaptive_solve(theta, self._na, self._d, self._tp_a, self._yf, self._duf, yr, self._N1, self._N2,
-                                       self._lam, u0, self._u_min, self._u_max, self._G, self._f, out)
+                                       self._lam, u0, self._u_min, self._u_max, self._G, self._f, out, self._rt)
             else:
                 kernels.adaptive_prediction(theta, self._na, self._d, self._tp_a, self._yf, self._duf, self._N1,
                                             self._N2, self._G, self._f)
-                u, J, it, conv, fb = self._nr_adaptive(self._G, self._f, yr[self._N1 - 1 : self._N2], u0)
+                w = append_terminal(self._G, self._f, yr[self._N1 - 1 : self._N2], self._terminal, self._N1, self._N2)
+                u, J, it, conv, fb = self._nr_adaptive(self._G, self._f, w, u0)
                 kernels.finish(u, J, u0, fb, self._u_min, self._u_max, self._tc_a, self._duf, out)
                 out[4] = it
                 out[5] = conv
@@ -559,8 +618,7 @@ class JointGPC:
             theta = fx.theta
             trace_P = self._trace_fixed
         if fx is None:
-            w = np.asarray(yr_future_rad[self._N1 - 1 : N2], dtype=float)
-            G, f = self._adaptive_prediction(theta, yf, duf)
+            G, f, w = self._adaptive_prediction(theta, yf, duf, np.asarray(yr_future_rad[self._N1 - 1 : N2], dtype=float))
             if self._rls_mode:
                 try:
                     dut, J = analytic_increments(G, self._lam, f, w)
@@ -647,7 +705,7 @@ class JointGPC:
         if self._cache is None and self._quiet >= QUIET_STEPS:
             try:
                 model = CARIMAModel.from_theta(est.theta, self._na, self._d)
-                self._cache = _Fixed(self.config, model, self._n_yf, self._n_duf)
+                self._cache = _Fixed(self.config, model, self._n_yf, self._n_duf, self._terminal)
             except (ModelError, SolverError, ValueError):
                 self._cache = None
                 self._quiet = -10 * QUIET_STEPS
@@ -657,8 +715,10 @@ class JointGPC:
         U = self._U.tolist()
         return U[1:] + U[-1:] if len(U) > 1 else list(U)
 
-    def _adaptive_prediction(self, theta: np.ndarray, yf: list[float], duf: list[float]) -> tuple[np.ndarray, np.ndarray]:
-        """G (rows N1..N2) and f of eq. (8) for the current estimate, by simulating the model.
+    def _adaptive_prediction(self, theta: np.ndarray, yf: list[float], duf: list[float],
+                             w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """G (rows N1..N2) and f of eq. (8) for the current estimate, by simulating the model, then the
+        terminal rows (:func:`~gpc_controller.terminal.append_terminal`); returns ``G, f, w`` with them.
 
         f comes from the T-filtered histories (:func:`~gpc_controller.predictor.free_response_t`).
         """
@@ -669,13 +729,15 @@ class JointGPC:
         bd = [0.0] * self._d + th[na:]
         N1, N2, Nu = self._N1, self._N2, self._Nu
         gs = np.array(step_response_fast(at, bd, N2))
-        f = np.array(free_response_t(at, bd, self._tp, yf, duf, N2)[N1 - 1 :])
-        G = np.zeros((N2 - N1 + 1, Nu))
+        nw = N2 - N1 + 1
+        f = np.zeros(self._f.shape[0])
+        f[:nw] = free_response_t(at, bd, self._tp, yf, duf, N2)[N1 - 1 :]
+        G = np.zeros(self._G.shape)
         for k in range(Nu):
             # G[r, k] = g_{j-k} for j = N1 + r, j - k >= 1
             start = max(0, k + 1 - N1)
-            G[start:, k] = gs[N1 - 1 + start - k : N2 - k]
-        return G, f
+            G[start:nw, k] = gs[N1 - 1 + start - k : N2 - k]
+        return G, f, append_terminal(G, f, w, self._terminal, N1, N2)
 
     def _nr_adaptive(self, G: np.ndarray, f: np.ndarray, w: np.ndarray, u0: float,
                      reference: bool = False) -> tuple[float, float, int, bool, bool]:

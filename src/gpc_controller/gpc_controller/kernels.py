@@ -859,15 +859,15 @@ def rls_update(theta: np.ndarray, P: np.ndarray, phi: np.ndarray, y: float, mu: 
 
 
 @njit(cache=True)
-def rls_reset(theta: np.ndarray, P: np.ndarray, theta0: np.ndarray, delta: float, prior: bool) -> None:
-    """RLSEstimator.reset (``prior``) or .soften in place: ``P = I / delta``, theta to the prior if asked."""
+def rls_reset(theta: np.ndarray, P: np.ndarray, theta0: np.ndarray, p0: np.ndarray, prior: bool) -> None:
+    """RLSEstimator.reset (``prior``) or .soften in place: ``P = diag(p0)`` (P(0)), theta to the prior if asked."""
     n = theta.shape[0]
     if prior:
         for i in range(n):
             theta[i] = theta0[i]
     for i in range(n):
         for j in range(n):
-            P[i, j] = (1.0 if i == j else 0.0) / delta
+            P[i, j] = p0[i] if i == j else 0.0
 
 
 # ----------------------------------------------------------------------------- prediction
@@ -992,7 +992,7 @@ def filter_and_estimate(y: float, tc: np.ndarray, yf: np.ndarray, dyf: np.ndarra
                         rp: np.ndarray, out: np.ndarray) -> int:
     """First half of JointGPC.step: ``y_f = y / T``, the RLS update on the filtered increments
     (eq. 14), the shift of the y_f and dy_f histories. ``rp = [mu, dead_zone, trace_max, b0_min_ratio,
-    b0_sign, b0_min, delta]``. Returns the RLS outcome (the reset is done here); ``out[6] = trace(P)``."""
+    b0_sign, b0_min, delta, diag(P(0))]``. Returns the RLS outcome (the reset is done here); ``out[6] = trace(P)``."""
     nt = tc.shape[0]
     yf_now = y
     for i in range(nt):
@@ -1009,9 +1009,9 @@ def filter_and_estimate(y: float, tc: np.ndarray, yf: np.ndarray, dyf: np.ndarra
             phi[na + i] = duf[d + i]
         status = rls_update(theta, P, phi, dy, rp[0], rp[1], rp[2], na, rp[3], rp[4], rp[5])
         if status == RLS_RESET:
-            rls_reset(theta, P, theta0, rp[6], True)
+            rls_reset(theta, P, theta0, rp[7:], True)
         elif status == RLS_SOFTEN:
-            rls_reset(theta, P, theta0, rp[6], False)
+            rls_reset(theta, P, theta0, rp[7:], False)
         out[6] = trace(P)
     for i in range(yf.shape[0] - 1, 0, -1):
         yf[i] = yf[i - 1]
@@ -1112,13 +1112,40 @@ def fixed_solve(yf: np.ndarray, duf: np.ndarray, yr: np.ndarray, N1: int, N2: in
 
 
 @njit(cache=True)
+def append_terminal(G: np.ndarray, f: np.ndarray, yr: np.ndarray, N1: int, N2: int, rt: np.ndarray) -> np.ndarray:
+    """terminal.append_terminal: the rows of ``G`` and ``f`` after N2-N1+1 become ``R G[cols]`` and
+    ``R (f - w)[cols]``, ``cols`` the rows of ``j = N2 .. N2-na``; ``rt`` is ``R`` by rows (empty: no
+    terminal rows). Returns the reference ``w`` of every row (zero for the terminal ones)."""
+    nw = N2 - N1 + 1
+    m = G.shape[0] - nw
+    w = np.zeros(nw + m)
+    for r in range(nw):
+        w[r] = yr[N1 - 1 + r]
+    nu = G.shape[1]
+    for i in range(m):
+        acc_f = 0.0
+        for k in range(m):
+            c = rt[i * m + k]
+            row = nw - 1 - k
+            acc_f += c * (f[row] - w[row])
+        f[nw + i] = acc_f
+        for col in range(nu):
+            acc = 0.0
+            for k in range(m):
+                acc += rt[i * m + k] * G[nw - 1 - k, col]
+            G[nw + i, col] = acc
+    return w
+
+
+@njit(cache=True)
 def adaptive_solve(theta: np.ndarray, na: int, d: int, tp: np.ndarray, yf: np.ndarray, duf: np.ndarray,
                    yr: np.ndarray, N1: int, N2: int, lam: np.ndarray, u0: float, umin: float, umax: float,
-                   G: np.ndarray, f: np.ndarray, out: np.ndarray) -> None:
-    """The RLS-mode step with the current estimate: :func:`adaptive_prediction`, :func:`analytic_law`,
-    :func:`finish`. out = [u, du, J, fallback, 0, 1]."""
+                   G: np.ndarray, f: np.ndarray, out: np.ndarray, rt: np.ndarray) -> None:
+    """The RLS-mode step with the current estimate: :func:`adaptive_prediction`, :func:`append_terminal`,
+    :func:`analytic_law`, :func:`finish`. out = [u, du, J, fallback, 0, 1]."""
     adaptive_prediction(theta, na, d, tp, yf, duf, N1, N2, G, f)
-    u, J = analytic_law(G, f, yr[N1 - 1: N2], lam, u0)
+    w = append_terminal(G, f, yr, N1, N2, rt)
+    u, J = analytic_law(G, f, w, lam, u0)
     finish(u, J, u0, False, umin, umax, tp[1:], duf, out)
     out[4] = 0.0
     out[5] = 1.0
@@ -1140,7 +1167,7 @@ def fixed_step(y: float, yr: np.ndarray, u0: float, tc: np.ndarray, yf: np.ndarr
 def adaptive_step(y: float, yr: np.ndarray, u0: float, tc: np.ndarray, yf: np.ndarray, dyf: np.ndarray,
                   duf: np.ndarray, d: int, theta: np.ndarray, P: np.ndarray, theta0: np.ndarray, rp: np.ndarray,
                   na: int, tp: np.ndarray, N1: int, N2: int, lam: np.ndarray, umin: float, umax: float,
-                  G: np.ndarray, f: np.ndarray, out: np.ndarray) -> int:
+                  G: np.ndarray, f: np.ndarray, out: np.ndarray, rt: np.ndarray) -> int:
     """The RLS-mode step: :func:`filter_and_estimate`, then, if theta was updated, :func:`adaptive_solve`.
 
     Returns the RLS outcome; after :data:`RLS_SKIPPED` nothing was solved (the caller picks the model:
@@ -1148,7 +1175,7 @@ def adaptive_step(y: float, yr: np.ndarray, u0: float, tc: np.ndarray, yf: np.nd
     """
     status = filter_and_estimate(y, tc, yf, dyf, duf, d, True, theta, P, theta0, rp, out)
     if status != RLS_SKIPPED:
-        adaptive_solve(theta, na, d, tp, yf, duf, yr, N1, N2, lam, u0, umin, umax, G, f, out)
+        adaptive_solve(theta, na, d, tp, yf, duf, yr, N1, N2, lam, u0, umin, umax, G, f, out, rt)
     return status
 
 
@@ -1205,12 +1232,13 @@ def fixed_solve_packed(yf: np.ndarray, duf: np.ndarray, yr: np.ndarray, u0: floa
 
 
 def pack_adaptive(tp: np.ndarray, lam: np.ndarray, umin: float, umax: float, d: int, na: int, N1: int,
-                  N2: int) -> tuple[np.ndarray, np.ndarray]:
+                  N2: int, rt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The constants of :func:`adaptive_step` as :func:`adaptive_step_packed` takes them: ``fs, iv``.
 
-    ``fs = [umin, umax, tp, lam]`` (``tc = tp[1:]``), ``iv = [d, na, N1, N2, nt]``.
+    ``fs = [umin, umax, tp, lam, rt]`` (``tc = tp[1:]``; ``rt``: the terminal factor by rows, or
+    empty), ``iv = [d, na, N1, N2, nt]``.
     """
-    fs = np.concatenate((np.array([float(umin), float(umax)]), tp, lam))
+    fs = np.concatenate((np.array([float(umin), float(umax)]), tp, lam, rt))
     iv = np.array([d, na, N1, N2, tp.shape[0] - 1], dtype=np.int64)
     return fs, iv
 
@@ -1224,7 +1252,7 @@ def adaptive_step_packed(y: float, yr: np.ndarray, u0: float, yf: np.ndarray, dy
     tp = fs[2: 3 + nt]
     lam = fs[3 + nt: 3 + nt + G.shape[1]]
     return adaptive_step(y, yr, u0, tp[1:], yf, dyf, duf, iv[AI_D], theta, P, theta0, rp, iv[AI_NA], tp, iv[AI_N1],
-                         iv[AI_N2], lam, fs[0], fs[1], G, f, out)
+                         iv[AI_N2], lam, fs[0], fs[1], G, f, out, fs[3 + nt + G.shape[1]:])
 
 
 _LOADED = False

@@ -15,6 +15,7 @@ from dataclasses import fields, replace
 from typing import Any, Mapping
 
 from gpc_controller.controller import MAX_HORIZON, MODES, GPCConfig, GPCConfigError
+from gpc_controller.terminal import TERMINALS
 from gpc_controller.joint_loop import CatchUpLimits, JointLoop
 from gpc_controller.limits import RobotLimits, check_effort_limits
 from gpc_msgs_py.contract import JOINT_NAMES
@@ -22,11 +23,12 @@ from gpc_msgs_py.params import ParamSpec, ParamTable
 
 # GPC parameter name -> GPCConfig field.
 CONFIG_FIELDS: dict[str, str] = {
-    "mode": "mode", "N1": "N1", "N2": "N2", "Nu": "Nu", "lambda": "lam",
+    "mode": "mode", "N1": "N1", "N2": "N2", "Nu": "Nu", "lambda": "lam", "lambda_relative": "lam_relative",
+    "terminal": "terminal",
     "model.a": "a", "model.b": "b", "model.delay": "delay", "model.t": "t", "adapt": "adapt",
     "u_min": "u_min", "u_max": "u_max", "u_init": "u_init",
     "rls.forgetting": "rls_forgetting", "rls.delta": "rls_delta", "rls.trace_max": "rls_trace_max",
-    "rls.dead_zone": "rls_dead_zone", "rls.b0_min_ratio": "rls_b0_min_ratio",
+    "rls.dead_zone": "rls_dead_zone", "rls.b0_min_ratio": "rls_b0_min_ratio", "rls.scaled_prior": "rls_scaled_prior",
     "nr.s": "nr_s", "nr.eps": "nr_eps", "nr.floor": "nr_floor", "nr.max_iter": "nr_max_iter",
     "nr.barrier_eps": "nr_barrier_eps",
 }
@@ -83,8 +85,14 @@ PARAMETERS = ParamTable("/gpc/*", [
     _gpc("N1", "minimum costing horizon of eq. (4), samples", int_range=(1, MAX_HORIZON)),
     _gpc("N2", f"maximum costing horizon of eq. (4), samples, in [N1, {MAX_HORIZON}]"),
     _gpc("Nu", "control horizon of eq. (4), samples, in [1, N2]"),
-    _gpc("lambda", "move weights lambda(j) of eq. (4), each > 0: one number, or an array of 1 or Nu numbers",
+    _gpc("lambda", "move weights lambda(j) of eq. (4), each > 0: one number, or an array of 1 or Nu numbers; "
+         "absolute (rad^2/(N m)^2), or relative to B(1)^2 with lambda_relative",
          dynamic_typing=True),
+    _gpc("lambda_relative", "lambda is relative to the squared gain B(1)^2 = (b0 + ... + b_nb)^2 of the configured "
+         "model (true: one value means the same loop on every joint, whatever its inertia) or absolute (false, "
+         "the paper's)"),
+    _gpc("terminal", "lq: eq. (4) plus the LQ cost-to-go beyond N2 (nominally stable for every lambda and N2; "
+         "needs N2 >= Nu + nb + delay and N2 - na >= N1); none: eq. (4) as printed", choices=tuple(TERMINALS)),
     _gpc("model.a", "a1..a_na of A (eq. 2); fixed N-R model and RLS prior"),
     _gpc("model.b", "b0..b_nb of B (eq. 2), rad/(N m); fixed N-R model and RLS prior"),
     _gpc("model.delay", "extra dead time d, samples", int_range=(0, MAX_HORIZON)),
@@ -100,6 +108,8 @@ PARAMETERS = ParamTable("/gpc/*", [
     _gpc("rls.dead_zone", "safeguard: skip the update when |e(t)| <= this, rad", float_range=(0.0, _BIG)),
     _gpc("rls.b0_min_ratio", "safeguard: keep b0 with the prior's sign, |b0| >= ratio*|b0 prior|; "
          "ratio in [0, 1)"),
+    _gpc("rls.scaled_prior", "P(0) = diag(1 for the a's, b0_prior^2 for the b's)/delta, the same relative "
+         "uncertainty on every coefficient (true), or the paper's I/delta (false)"),
     _gpc("nr.s", "barrier weight s of eqs. (24)-(25), > 0"),
     _gpc("nr.eps", "relative stop rule |dU| <= eps*max(|U|, floor), > 0"),
     _gpc("nr.floor", "floor of the stop rule, N m, > 0"),
@@ -176,10 +186,10 @@ def config_from_parameters(values: Mapping[str, Any], *, base: GPCConfig | None 
         elif fld in _INTS:
             if isinstance(v, bool) or not isinstance(v, int):
                 raise GPCConfigError(f"{name}={v!r} must be an integer")
-        elif fld == "adapt":
+        elif fld in ("adapt", "lam_relative", "rls_scaled_prior"):
             if not isinstance(v, bool):
                 raise GPCConfigError(f"{name}={v!r} must be a bool")
-        elif fld == "mode":
+        elif fld in ("mode", "terminal"):
             if not isinstance(v, str):
                 raise GPCConfigError(f"{name}={v!r} must be a string")
         kwargs[fld] = v

@@ -12,6 +12,13 @@ Safeguards against covariance windup and bursting (mu = 0.95 remembers about 20 
    (equivalent to a data-dependent forgetting factor closer to 1).
 3. **b0 projection**: ``b0`` (the first input coefficient after the dead time) is kept with the prior's
    sign and magnitude at least ``b0_min_ratio * |b0_prior|``; a GPC on ``b0 ~ 0`` has ``G ~ 0``.
+
+With ``scaled_prior``, ``P(0) = diag(1, .., 1, b0^2, .., b0^2) / delta`` (``b0`` of the prior): the same
+relative uncertainty on every coefficient. The paper's ``P(0) = I / delta`` gives the input coefficients
+(about 1e-7 rad/(N m) for a joint) the same absolute variance as the a's (about 1), which is an
+uncertainty 1e7 times their size: the first samples of a load disturbance (a payload other than the
+model's, at the start) then move b by orders of magnitude (Ljung & Söderström 1983, ch. 5, on scaling
+the regressors).
 """
 from __future__ import annotations
 
@@ -45,10 +52,13 @@ class RLSEstimator:
         Dead zone on ``|e(t)|`` (rad); 0 disables it.
     b0_min_ratio : float
         Projection bound for b0 as a fraction of ``|b0_prior|``; 0 disables it.
+    scaled_prior : bool
+        ``P(0) = diag(1 (a's), b0_prior^2 (b's)) / delta`` instead of ``I / delta`` (see the module docstring).
     """
 
     def __init__(self, theta0: np.ndarray, na: int, forgetting: float = 0.95, delta: float = 1e-6,
-                 trace_max: float | None = None, dead_zone: float = 0.0, b0_min_ratio: float = 0.1) -> None:
+                 trace_max: float | None = None, dead_zone: float = 0.0, b0_min_ratio: float = 0.1,
+                 scaled_prior: bool = False) -> None:
         th = np.array(theta0, dtype=float)
         if th.ndim != 1 or th.size <= na:
             raise RLSError(f"theta0 has {th.size} entries; needs na={na} a-terms and at least one b-term")
@@ -76,19 +86,28 @@ class RLSEstimator:
         self._b0_sign = math.copysign(1.0, th[na])
         self._b0_min = abs(th[na]) * self.b0_min_ratio
         self.theta = th.copy()
-        self.P = np.eye(self.n) / self.delta
+        self.scaled_prior = bool(scaled_prior)
+        self.P = np.diag(self.p0_diagonal())
         self.updates = 0
         self.skipped = 0
-        self.kernel_settings = np.empty(7)
+        self.kernel_settings = np.empty(7 + self.n)
         self._pack()
+
+    def p0_diagonal(self) -> np.ndarray:
+        """The diagonal of ``P(0)``: ``1 / delta``, times ``b0_prior^2`` on the b's with ``scaled_prior``."""
+        d = np.full(self.n, 1.0 / self.delta)
+        if self.scaled_prior:
+            d[self.na:] *= self.theta0[self.na] ** 2
+        return d
 
     def _pack(self) -> None:
         """The settings as :func:`gpc_controller.kernels.filter_and_estimate` takes them."""
-        self.kernel_settings[:] = (self.mu, self.dead_zone, self.trace_max, self.b0_min_ratio, self._b0_sign,
-                                   self._b0_min, self.delta)
+        self.kernel_settings[:7] = (self.mu, self.dead_zone, self.trace_max, self.b0_min_ratio, self._b0_sign,
+                                    self._b0_min, self.delta)
+        self.kernel_settings[7:] = self.p0_diagonal()
 
     def retune(self, theta0: np.ndarray, forgetting: float, delta: float, trace_max: float | None,
-               dead_zone: float, b0_min_ratio: float) -> None:
+               dead_zone: float, b0_min_ratio: float, scaled_prior: bool = False) -> None:
         """New settings and prior, keeping the current theta and P (a bumpless reconfiguration).
 
         ``theta0`` (same size and ``na``) is the prior a later :meth:`reset` returns to and the b0
@@ -111,16 +130,17 @@ class RLSEstimator:
         self._b0_sign = math.copysign(1.0, th[self.na])
         self._b0_min = abs(th[self.na]) * self.b0_min_ratio
         self.theta0 = th
+        self.scaled_prior = bool(scaled_prior)
         self._pack()
 
     def reset(self) -> None:
-        """Back to the prior with ``P = I / delta`` (in place)."""
+        """Back to the prior with ``P = P(0)`` (in place)."""
         self.theta[:] = self.theta0
-        self.P[:] = np.eye(self.n) / self.delta
+        self.P[:] = np.diag(self.p0_diagonal())
 
     def soften(self) -> None:
-        """Keep theta but reset P to ``I / delta``, in place (when rounding destroyed its positive definiteness)."""
-        self.P[:] = np.eye(self.n) / self.delta
+        """Keep theta but reset P to ``P(0)``, in place (when rounding destroyed its positive definiteness)."""
+        self.P[:] = np.diag(self.p0_diagonal())
 
     @property
     def trace_P(self) -> float:

@@ -16,7 +16,8 @@ STEPPING_MODES = ("lockstep", "realtime")
 """Who paces the simulator: the controllers' answers, or the wall clock (:mod:`puma_sim.stepping`)."""
 
 MODEL_PARAMETERS = (
-    "dt", "initial_positions", "robot_description", "model_file", "payload_mass", "friction", "armature", "integrator",
+    "dt", "initial_positions", "robot_description", "model_file", "payload_mass", "friction", "armature", "armature_scale",
+    "integrator",
     "measurement.enabled", "measurement.counts_per_rev", "measurement.position_noise",
     "measurement.velocity_noise", "measurement.delay_steps", "measurement.seed",
 )
@@ -42,6 +43,9 @@ PARAMETERS = ParamTable("/puma_sim", [
     ParamSpec("payload_mass", 5.0, "point mass at the flange (kg)", read_only=True, float_range=(0.0, 50.0)),
     ParamSpec("friction", False, "viscous + smoothed Coulomb joint friction", read_only=True),
     ParamSpec("armature", True, "drive-train armature G^2 Jm on the mass-matrix diagonal", read_only=True),
+    ParamSpec("armature_scale", 1.0, "factor on the robot file's armature in the simulated plant (a plant/model "
+              "mismatch: gpc_nominal_models computes the controllers' models with the file's armature)",
+              read_only=True, float_range=(0.0, 100.0)),
     ParamSpec("integrator", "semi_implicit_euler", "fixed-step integrator", read_only=True, choices=INTEGRATORS),
     ParamSpec("measurement.enabled", False, "pass the state through the sensor model", read_only=True),
     ParamSpec("measurement.counts_per_rev", [0.0] * len(JOINT_NAMES),

@@ -87,13 +87,19 @@ def simulator_from_parameters(values: Mapping[str, Any], *, compiled: bool | Non
     ------
     SimParameterError
         Unreadable or invalid robot description or file (:func:`robot_from_parameters`), initial
-        positions outside the joint limits, an unknown integrator or bad sensor-model settings.
+        positions outside the joint limits, an unknown integrator, a negative ``armature_scale`` or bad
+        sensor-model settings.
     """
     def v(name: str) -> Any:
         value = values.get(name)
         return MODEL_PARAMETER_DEFAULTS[name] if value is None else value
 
     robot = robot_from_parameters(values)
+    scale = float(v("armature_scale"))
+    if not (math.isfinite(scale) and scale >= 0.0):
+        raise SimParameterError(f"armature_scale={scale} must be finite and >= 0")
+    if scale != 1.0:
+        robot = replace(robot, armature_kgm2=robot.armature_kgm2 * scale)
     q0 = [float(q) for q in v("initial_positions")]
     try:
         check_positions(robot, q0, "initial_positions")
