@@ -58,7 +58,7 @@ trajectory_publisher:
     N1: 1
     N2: 20                         # 20 ms output horizon
     Nu: 3                          # control horizon
-    lambda: [1.0e+3]               # weight on (delta u)^2, relative to each joint's B(1)^2 = (dt^2/J)^2 (lambda_relative)
+    lambda: [1.0e+4]               # weight on (delta u)^2, relative to each joint's B(1)^2 = (dt^2/J)^2 (lambda_relative)
     lambda_relative: true          # one lambda means the same loop on every joint; false: absolute, the paper's units
     terminal: lq                   # LQ cost-to-go beyond N2: the nominal loop is stable for every lambda and N2
     adapt: false                   # N-R keeps the physics model fixed (the paper's faster variant)
@@ -70,7 +70,7 @@ trajectory_publisher:
     nr.max_iter: 20
     rls.forgetting: 0.95           # mu, the paper's value
     rls.scaled_prior: true         # P(0) = diag(1, 1, b0^2, b0^2)/delta: the same relative uncertainty on a and b
-    rls.delta: 1.0e-6              # P(0) = I / delta, the paper's value
+    rls.delta: 1.0e-6              # P(0) = I / delta (times b0^2 on the b's, scaled_prior), the paper's value
     rls.dead_zone: 1.0e-12         # rad on the a-priori error of eq. (18); ideal sensors: adapt on almost every step
     rls.trace_max: 100.0           # safeguard: trace(P) <= 100 from the first update on; the default n/delta = 4e6 lets
                                    # coupling torques after a simulator reset burst the estimate (tests/test_fault_stack.py)

@@ -22,6 +22,7 @@ puma_sim:
   ros__parameters:
     dt: 0.02
     lambda: [0.0016]
+    lambda_relative: false         # this file's weight is absolute (rad^2/(N m)^2), tuned for 50 Hz
     model.t: [-0.24315330918114442, 0.014780882941434571]
 /gpc/joint1:
   ros__parameters:
