@@ -10,7 +10,9 @@ or ``/**``, to the :class:`gpc_msgs_py.params.ParamTable` of every node of the s
   ``"N22: no such parameter of /gpc/*; did you mean N2?"``; a block must apply to some node of the
   stack; a value must be of its parameter's type and within its declared range and choices; the
   controllers' ``dt`` must equal the simulator's; ``u_min``/``u_max`` must lie within the joint's
-  actuator limit (:func:`gpc_controller.limits.check_effort_limits`);
+  actuator limit (:func:`gpc_controller.limits.check_effort_limits`); each controller's nominal
+  loop must be stable (:mod:`gpc_controller.margins`), and a margin below its threshold is returned as
+  a warning;
 - :func:`check_duration`: ``--duration`` is at least one step and within the simulator's range;
 - :func:`check_sweep`: a sweep file's keys name declared parameters.
 
@@ -82,13 +84,19 @@ def _block_params(key: str, block: Any, fqn: str) -> dict[str, Any]:
         raise ExperimentConfigError(str(exc)) from None
 
 
-def check_stack_config(doc: Mapping[str, Any]) -> None:
+def check_stack_config(doc: Mapping[str, Any]) -> list[str]:
     """Refuse a configuration the stack's nodes would refuse, or that would run inconsistently.
 
     Parameters
     ----------
     doc : mapping
         The layered parameter file (``node: {ros__parameters: {...}}``).
+
+    Returns
+    -------
+    list of str
+        Warnings, one line each: a controller's nominal loop has a margin below its threshold
+        (:func:`gpc_controller.margins.margin_warnings`). Not fatal.
 
     Raises
     ------
@@ -128,6 +136,7 @@ def check_stack_config(doc: Mapping[str, Any]) -> None:
     _check_dt(doc)
     _check_effort_limits(doc)
     _check_cores(doc)
+    return _check_margins(doc)
 
 
 def _value(doc: Mapping[str, Any], fqn: str, name: str) -> Any:
@@ -184,6 +193,22 @@ def _check_cores(doc: Mapping[str, Any]) -> None:
             plan_request_from_parameters(params))
     except (TrajectoryError, OSError, ValueError) as exc:
         raise ExperimentConfigError(f"{TRAJECTORY_NODE}: {' '.join(str(exc).split())}") from None
+
+
+def _check_margins(doc: Mapping[str, Any]) -> list[str]:
+    """Refuse a controller whose nominal loop (the GPC on its own model) is unstable; warn of small margins."""
+    from gpc_bringup.nominal_models import joint_margins
+    from gpc_controller.errors import GPCConfigError
+    from gpc_controller.margins import check_nominal_stability, margin_warnings
+
+    warnings: list[str] = []
+    for m in joint_margins({fqn: node_parameters(dict(doc), fqn) for fqn in CONTROLLERS}):
+        try:
+            check_nominal_stability(m)
+        except GPCConfigError as exc:
+            raise ExperimentConfigError(str(exc)) from None
+        warnings += margin_warnings(m)
+    return warnings
 
 
 def check_duration(duration_s: float | None, doc: Mapping[str, Any]) -> None:

@@ -449,13 +449,21 @@ def _default_config() -> Path:
     return share_file("gpc_bringup", "config/paper.yaml")
 
 
+def _nominal_margins(config: Sequence[str] | None) -> list[Any]:
+    """The controllers' nominal loop margins for the report (none if the configuration is not known)."""
+    from gpc_bringup.nominal_models import config_margins
+
+    return config_margins([Path(c) for c in config]) if config else []
+
+
 def _report(runs: Sequence[Any], out: Path, extra: dict[str, Any], *, allow_short: bool, write: bool) -> int:
     """Judge the runs, write the report (unless ``write`` is false), print the summary; return the exit code."""
     from gpc_bringup.report import build_report, summary_table, verdict_lines
     from gpc_bringup.validity import judge_runs, overall_reasons
 
     if write:
-        report = build_report(runs, out, extra=extra, allow_short=allow_short)
+        report = build_report(runs, out, extra=extra, allow_short=allow_short,
+                              nominal_margins=_nominal_margins(extra.get("config")))
         print(summary_table(report))
         print(f"report: {out / 'report.md'}  {out / 'report.json'}")
     else:
@@ -640,7 +648,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _validate(args)
         config = list(args.config) if args.config else [_default_config()]
         doc = load_config(config)
-        check_stack_config(doc)
+        cautions = check_stack_config(doc)
         check_duration(args.duration, doc)
         check_output_dir(args.out)
         lock = OutputLock(args.out)
@@ -648,6 +656,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ExperimentConfigError, FileNotFoundError) as exc:
         print(f"gpc_experiment: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
+    for warning in cautions:  # after every check passed: a refused start prints its one error line only
+        print(f"gpc_experiment: warning: {warning}", file=sys.stderr, flush=True)
     try:
         # A sweep moves its own outputs aside, unless --resume keeps them.
         sweep = args.offline and args.sweep is not None

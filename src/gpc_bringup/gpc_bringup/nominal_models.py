@@ -16,6 +16,8 @@ hand: for joint i,
 ``gpc_nominal_models [--config FILE] --write`` rewrites the lines marked ``# generated`` in the
 ``/gpc/<joint>`` blocks of the parameter file, keeping every comment; ``--check`` exits 1 when the
 file differs from what the physics gives (the test suite runs it on ``config/paper.yaml``).
+``--margins`` prints each joint's nominal closed-loop poles and gain, phase and delay margins instead
+(:func:`joint_margins`; ``--margins-md FILE`` also writes them as a markdown table, ``docs/margins.md``).
 
 With several ``--config`` files (``--config paper.yaml --config realtime_processes.yaml``) the
 physics is computed from the layered parameters, as ``gpc_experiment`` layers them, and only the
@@ -29,12 +31,15 @@ import argparse
 import re
 import sys
 from pathlib import Path
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 from gpc_bringup.params_file import ParamFileError, load_param_file, node_parameters
 from gpc_msgs_py.contract import CONTROLLER_NAMESPACE, SIM_NODE
 from gpc_msgs_py.executables import share_file
+
+if TYPE_CHECKING:
+    from gpc_controller.margins import NominalMargins
 
 GENERATED_KEYS = ("model.a", "model.b", "u_init", "u_min", "u_max")
 
@@ -98,6 +103,69 @@ def compute_nominal_models(config: Path | Sequence[Path]) -> dict[str, dict[str,
             "u_max": float(robot.tau_max_nm[i]),
         }
     return out
+
+
+def joint_margins(controllers: Mapping[str, Mapping[str, Any]]) -> list[NominalMargins]:
+    """Poles and margins of each controller's nominal loop (:func:`gpc_controller.margins.nominal_margins`).
+
+    Parameters
+    ----------
+    controllers : mapping
+        ``{name: ROS parameters}`` of each controller (``ExperimentParameters.controllers``, or
+        ``{fqn: node_parameters(doc, fqn)}``); the name labels its row. Mode ``nr`` is used: the
+        nominal loop is the same in both modes. ``dt`` is the controller's (its default if unset).
+
+    Raises
+    ------
+    gpc_controller.errors.GPCConfigError
+        A controller's parameters are invalid.
+    """
+    from gpc_bringup.offline import gpc_config_from_parameters
+    from gpc_controller.margins import nominal_margins
+    from gpc_controller.parameters import PARAMETERS
+
+    out = []
+    for name, params in controllers.items():
+        dt = float(params.get("dt", PARAMETERS["dt"].default))
+        out.append(nominal_margins(gpc_config_from_parameters(params, mode="nr"), dt, name))
+    return out
+
+
+def config_margins(config: Path | Sequence[Path]) -> list[NominalMargins]:
+    """:func:`joint_margins` of the controllers of one parameter file, or of several layered."""
+    from gpc_bringup.offline import load_experiment
+
+    return joint_margins(load_experiment(_paths(config)).controllers)
+
+
+MARGIN_HEADER = ("joint", "max pole modulus", "GM up (dB)", "GM low (dB)", "PM (deg)", "delay margin (ms)",
+                 "crossover (rad/s)")
+
+
+def margin_rows(margins: Sequence[NominalMargins]) -> list[list[str]]:
+    """The cells of :data:`MARGIN_HEADER` for each joint ("–" for a figure an unstable loop lacks)."""
+    def f(v: float, spec: str) -> str:
+        return format(v, spec) if np.isfinite(v) else ("–" if np.isnan(v) else ("inf" if v > 0 else "-inf"))
+
+    return [[m.joint, f(m.spectral_radius, ".4f"), f(m.gain_margin_upper_db, ".2f"), f(m.gain_margin_lower_db, ".2f"),
+             f(m.phase_margin_deg, ".1f"), f(m.delay_margin_s * 1e3, ".3f"), f(m.crossover_rad_s, ".1f")]
+            for m in margins]
+
+
+def margins_markdown(margins: Sequence[NominalMargins]) -> str:
+    """:func:`margin_rows` as a markdown table (no trailing newline)."""
+    rows = [list(MARGIN_HEADER), ["---"] * len(MARGIN_HEADER), *margin_rows(margins)]
+    return "\n".join("| " + " | ".join(r) + " |" for r in rows)
+
+
+def margins_text(margins: Sequence[NominalMargins]) -> str:
+    """:func:`margin_rows` as an aligned plain-text table, then one line of settings per distinct setting."""
+    rows = [list(MARGIN_HEADER), *margin_rows(margins)]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(MARGIN_HEADER))]
+    lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+    for settings in dict.fromkeys(m.settings for m in margins):
+        lines.append(f"settings: {settings}")
+    return "\n".join(lines)
 
 
 def _fmt(value: Any) -> str:
@@ -179,9 +247,17 @@ def main(argv: list[str] | None = None) -> int:
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--write", action="store_true", help="rewrite the generated lines in place")
     group.add_argument("--check", action="store_true", help="exit 1 if the file is out of date")
+    parser.add_argument("--margins", action="store_true",
+                        help="print each joint's nominal closed-loop poles and margins (docs/margins.md) instead")
+    parser.add_argument("--margins-md", type=Path, default=None, metavar="FILE",
+                        help="with --margins: also write the table as markdown to FILE")
     args = parser.parse_args(argv)
     config = args.config or [default_config()]
     path = config[-1]
+    if args.margins or args.margins_md is not None:
+        if args.write or args.check:
+            parser.error("--margins does not combine with --write or --check")
+        return _print_margins(config, args.margins_md)
     try:
         text = Path(path).read_text()
         models = compute_nominal_models(config)
@@ -201,6 +277,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{path} is up to date")
         return 0
     sys.stdout.write(new)
+    return 0
+
+
+def _print_margins(config: Sequence[Path], md_path: Path | None) -> int:
+    try:
+        margins = config_margins(config)
+        if md_path is not None:
+            md_path.write_text(margins_markdown(margins) + "\n")
+    except (OSError, ValueError) as exc:
+        print(f"gpc_nominal_models: {exc}", file=sys.stderr)
+        return 2
+    print(margins_text(margins))
     return 0
 
 

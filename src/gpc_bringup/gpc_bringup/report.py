@@ -25,7 +25,7 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any, Final, Sequence
+from typing import TYPE_CHECKING, Any, Final, Sequence
 
 import numpy as np
 
@@ -35,7 +35,11 @@ from gpc_bringup.validity import judge_runs, overall_reasons, realtime_summary
 from gpc_msgs_py.contract import EXIT_CONFIG_ERROR, EXIT_OK, EXIT_RUN_FAILED, EXIT_RUN_INVALID, JOINT_NAMES
 from trajectory_publisher.parameters import PAPER_DESIRED_RAD, PAPER_INITIAL_RAD
 
-RESERVED_KEYS: Final[frozenset[str]] = frozenset({"paper", "meta", "extra", "valid", "invalid_reasons"})
+if TYPE_CHECKING:
+    from gpc_controller.margins import NominalMargins
+
+RESERVED_KEYS: Final[frozenset[str]] = frozenset({"paper", "meta", "extra", "valid", "invalid_reasons",
+                                                   "nominal_margins"})
 
 PAPER: Final[dict[str, Any]] = {
     "source": "Durmus et al., IMECS 2008, Section V, Tables II-IV",
@@ -116,7 +120,7 @@ def _paper_joint(joint: str) -> int | None:
 
 
 def _markdown(runs: Sequence[RunData], report: dict[str, Any], figures: dict[str, Path], out: Path,
-              extra: dict | None) -> str:
+              extra: dict | None, margins: Sequence[NominalMargins] = ()) -> str:
     joints = runs[0].joint_names
     labels = [r.label for r in runs]
     md: list[str] = ["# GPC of the PUMA 560: N-R against RLS — experiment report", ""]
@@ -231,6 +235,15 @@ def _markdown(runs: Sequence[RunData], report: dict[str, Any], figures: dict[str
                    "latency p99 (µs)", "latency max (µs)", "overruns", "saturated commands", "safety", "verdict"],
                   rows), ""]
 
+    if margins:
+        from gpc_bringup.nominal_models import margins_markdown
+
+        md += ["## Nominal loop margins (not in the paper)", "",
+               "Each controller on its own fixed model, unconstrained (docs/margins.md): the largest closed-loop "
+               "pole modulus (T's roots included), the factors on the loop gain (up and down) and the phase and "
+               "extra dead time that make it unstable, and the gain crossover of the phase margin. Settings: "
+               + "; ".join(dict.fromkeys(m.settings for m in margins)) + ".", "",
+               margins_markdown(margins), ""]
     md += ["## Figures", ""]
     for name, path in figures.items():
         md += [f"![{name}]({Path(path).relative_to(out).as_posix()})", ""]
@@ -243,7 +256,7 @@ def _markdown(runs: Sequence[RunData], report: dict[str, Any], figures: dict[str
 def build_report(
     runs: Sequence[RunData], out_dir: str | Path, *, extra: dict | None = None,
     fk: ForwardKinematics | None = None, robot_file: str | Path | None = None, figures: bool = True,
-    allow_short: bool = False,
+    allow_short: bool = False, nominal_margins: Sequence[NominalMargins] = (),
 ) -> dict:
     """Compute every metric of ``runs``, write ``report.md``, ``report.json`` and the figures.
 
@@ -265,6 +278,9 @@ def build_report(
     allow_short : bool
         A run that ended before the motion ended stays valid (``--allow-short``); the reason is
         kept under ``"allowed_reasons"``.
+    nominal_margins : sequence of NominalMargins, optional
+        The controllers' nominal loop margins (:func:`gpc_bringup.nominal_models.config_margins`):
+        stored under ``"nominal_margins"`` -> joint -> figure, and tabled in ``report.md``.
 
     Returns
     -------
@@ -301,9 +317,11 @@ def build_report(
         "figures": {k: Path(v).relative_to(out).as_posix() for k, v in fig_paths.items()},
     }
     report["extra"] = extra or {}
+    if nominal_margins:
+        report["nominal_margins"] = {m.joint: m.as_dict() for m in nominal_margins}
     report = _clean(report)
     (out / "report.json").write_text(json.dumps(report, indent=2, sort_keys=False) + "\n", encoding="utf-8")
-    (out / "report.md").write_text(_markdown(runs, report, fig_paths, out, extra), encoding="utf-8")
+    (out / "report.md").write_text(_markdown(runs, report, fig_paths, out, extra, nominal_margins), encoding="utf-8")
     return report
 
 

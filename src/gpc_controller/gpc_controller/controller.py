@@ -17,6 +17,7 @@ import math
 import numbers
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from gpc_controller.rls import RLSEstimator
 from gpc_controller.errors import SolverError
 from gpc_controller.terminal import TERMINALS, append_terminal, terminal_factor, terminal_rows
 
-__all__ = ["GPCConfig", "GPCConfigError", "GPCStep", "JointGPC", "MAX_HORIZON", "MODES", "QUIET_STEPS"]
+__all__ = ["GPCConfig", "GPCConfigError", "GPCStep", "JointGPC", "LinearLaw", "MAX_HORIZON", "MODES", "QUIET_STEPS"]
 
 MODES = ("nr", "rls")
 MAX_HORIZON = 1000
@@ -272,6 +273,19 @@ class GPCStep:
     fallback: bool
 
 
+class LinearLaw(NamedTuple):
+    """The unconstrained move ``u(t) = gain @ z`` of the configured model (eq. 10 in absolute inputs).
+
+    ``z = [y_f(t) .. y_f(t-n_yf+1), du_f(t-1) .. du_f(t-n_duf), w(t+N1) .. w(t+N2), u(t-1)]``, with
+    ``y_f = y / T`` and ``du_f = du / T``; ``n_w`` reference rows. Read-only (:mod:`gpc_controller.margins`).
+    """
+
+    gain: np.ndarray
+    n_yf: int
+    n_duf: int
+    n_w: int
+
+
 def _history_lengths(model: CARIMAModel, nt: int) -> tuple[int, int]:
     """Lengths of the filtered histories: ``y_f(t) ..`` and ``du_f(t-1) ..``.
 
@@ -495,6 +509,14 @@ class JointGPC:
         self._duf = np.zeros(self._n_duf)
         self._y_last = y
         self._started = True
+
+    @property
+    def linear_law(self) -> LinearLaw:
+        """The unconstrained law of the configured (nominal) model: ``u(t) = gain @ z`` (see :class:`LinearLaw`)."""
+        fx = self._fixed
+        gain = fx.Mz[fx.nu].copy()
+        gain.flags.writeable = False
+        return LinearLaw(gain, self._n_yf, self._n_duf, gain.size - self._n_yf - self._n_duf - 1)
 
     @property
     def estimator(self) -> RLSEstimator:
