@@ -425,7 +425,8 @@ class JointGPC:
         self._G = np.zeros((nw + n_term, self._Nu))
         self._f = np.zeros(nw + n_term)
         self._out = np.zeros(7)  # u, du, J, fallback, iterations, converged, trace(P)
-        self._rt = np.zeros(0) if self._terminal is None else np.ascontiguousarray(self._terminal.ravel())
+        # a writeable copy: the kernels take writeable arrays (a read-only one would be another signature)
+        self._rt = np.zeros(0) if self._terminal is None else np.array(self._terminal.ravel())
         self._apacked = kernels.pack_adaptive(self._tp_a, self._lam, self._u_min, self._u_max, self._d, self._na,
                                               self._N1, self._N2, self._rt)
 

@@ -20,6 +20,8 @@ quadratic cost as ``na + 1`` more rows of the least-squares system of eq. (9): `
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from gpc_controller.carima import CARIMAModel
@@ -88,11 +90,14 @@ def dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, r: float, *, tol: float = 
     raise SolverError(f"the Riccati equation of the terminal cost did not converge in {max_iter} doublings")
 
 
+@lru_cache(maxsize=256)
 def terminal_factor(model: CARIMAModel, lam: float) -> np.ndarray:
-    """``R`` (upper triangular, ``(na+1, na+1)``) with ``R'R = P_yy - e1 e1'``.
+    """``R`` (upper triangular, ``(na+1, na+1)``, read-only) with ``R'R = P_yy - e1 e1'``.
 
     ``P_yy`` is the output block of the LQ value function of ``model`` with weight ``lam`` on
-    ``du^2``; ``e1 e1'`` takes out the error at N2 itself, which eq. (4) already costs.
+    ``du^2``; ``e1 e1'`` takes out the error at N2 itself, which eq. (4) already costs. Cached per
+    ``(model, lam)``: a configuration's check (:meth:`GPCConfig.validate`) and its controller solve the
+    same Riccati equation.
 
     Raises
     ------
@@ -108,9 +113,11 @@ def terminal_factor(model: CARIMAModel, lam: float) -> np.ndarray:
     na1 = model.na + 1
     tail = P[:na1, :na1] - Q[:na1, :na1]
     try:
-        return np.linalg.cholesky(0.5 * (tail + tail.T)).T
+        R = np.linalg.cholesky(0.5 * (tail + tail.T)).T
     except np.linalg.LinAlgError:
         raise SolverError("the terminal cost of the model is not positive definite") from None
+    R.flags.writeable = False
+    return R
 
 
 def terminal_rows(R: np.ndarray, N1: int, N2: int) -> tuple[np.ndarray, np.ndarray]:
@@ -137,7 +144,7 @@ def append_terminal(G: np.ndarray, f: np.ndarray, w: np.ndarray, R: np.ndarray |
     if R is None:
         return w
     nw = N2 - N1 + 1
-    S, cols = terminal_rows(R, N1, N2)
+    _S, cols = terminal_rows(R, N1, N2)
     G[nw:] = R @ G[cols]
     f[nw:] = R @ (f[cols] - w[cols])
     return np.concatenate((w, np.zeros(R.shape[0])))
