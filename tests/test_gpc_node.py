@@ -142,7 +142,9 @@ BUMP_TOL_NM = 5e-9  # achieved 4.3e-10 N m: the N-R to RLS switch is bumpless; ~
 
 
 def test_holds_set_point_answers_repeats_and_switches_mode(rclpy_context, start_node) -> None:
-    proc = start_node(_args())
+    # lambda 1e-9: with the terminal cost the loop of 1e-8 is still settling 650 ms after the start, so
+    # the window around the switch at 700 ms would see the approach (7e-7 N m per step), not the switch
+    proc = start_node(_args(lam="1.0e-9"))
     h = _Harness(rclpy_context)
     target = 0.05
     h.publish_hold(target)

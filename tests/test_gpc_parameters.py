@@ -36,7 +36,7 @@ def test_offline_wrapper_builds_the_node_config_from_paper_yaml() -> None:
     params = load_experiment(PAPER_YAML).controllers["joint2"]
     cfg = gpc_config_from_parameters(params, mode="rls")
     assert cfg == config_from_parameters({**params, "mode": "rls"})
-    assert cfg.t == (-1.8, 0.81) and cfg.mode == "rls" and cfg.lam == 1e3 and cfg.lam_relative
+    assert cfg.t == (-1.8, 0.81) and cfg.mode == "rls" and cfg.lam == float(params["lambda"][0]) and cfg.lam_relative
     assert cfg.terminal == "lq" and cfg.rls_scaled_prior
 
 

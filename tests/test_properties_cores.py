@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import shutil
+from dataclasses import replace
 import signal
 from pathlib import Path
 from collections import Counter
@@ -289,6 +290,7 @@ plant_a = st.one_of(st.just((-2.0, 1.0)), st.lists(st.floats(-1.0, 1.0), max_siz
 def valid_gpc_configs(draw: Any):
     """A configuration ``validate()`` must accept, by construction (random but consistent fields)."""
     from gpc_controller.controller import GPCConfig
+    from gpc_controller.errors import SolverError
 
     delay = draw(st.integers(0, 2))
     N1 = draw(st.integers(1, 3))
@@ -302,13 +304,25 @@ def valid_gpc_configs(draw: Any):
     t = tuple(np.poly(roots)[1:].tolist()) if roots else ()
     lim = draw(st.floats(1.0, 200.0))
     u_min = -lim * draw(st.floats(0.1, 1.0))
-    return GPCConfig(
+    a = draw(plant_a)
+    terminal = draw(st.sampled_from(["lq", "none"]))
+    if terminal == "lq":  # its horizon conditions: N2 - na >= N1, N2 >= Nu + nb + delay
+        N2 = max(N2, N1 + len(a), Nu + len(b) - 1 + delay)
+    cfg = GPCConfig(
         mode=draw(st.sampled_from(["nr", "rls"])), N1=N1, N2=N2, Nu=Nu, lam=lam,
-        a=draw(plant_a), b=b, t=t,
+        lam_relative=draw(st.booleans()), terminal=terminal, a=a, b=b, t=t,
         delay=delay, adapt=draw(st.booleans()), u_min=u_min, u_max=lim, u_init=draw(st.floats(u_min, lim)),
         rls_forgetting=draw(st.floats(0.5, 1.0, exclude_min=True)), rls_delta=draw(st.floats(1e-8, 1e3)),
-        nr_s=draw(st.floats(1e-15, 1e-6)), nr_max_iter=draw(st.integers(1, 30)),
+        rls_scaled_prior=draw(st.booleans()), nr_s=draw(st.floats(1e-15, 1e-6)), nr_max_iter=draw(st.integers(1, 30)),
     )
+    if cfg.lam_relative and cfg.lam_scale() == 0.0:
+        cfg = replace(cfg, lam_relative=False)  # b summing to 0 has no relative scale (refused with a reason)
+    if terminal == "lq":
+        try:
+            cfg.terminal_factor()
+        except SolverError:  # a model whose Riccati equation has no solution is refused (with the reason)
+            cfg = replace(cfg, terminal="none")
+    return cfg
 
 
 # field -> values that make an otherwise valid configuration invalid
@@ -329,6 +343,7 @@ INVALID_FIELDS: dict[str, list[Any]] = {
     "rls_delta": [0.0, -1.0, math.inf],
     "nr_s": [0.0, -1e-12, math.nan, math.inf],
     "nr_max_iter": [0, -1, 2.5],
+    "terminal": ["LQ", "", None],
 }
 
 

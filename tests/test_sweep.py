@@ -200,16 +200,16 @@ def test_a_sweep_holds_the_output_lock(sweep_file: Callable[[str], Path], tmp_pa
 
 def test_failed_point_is_a_row_and_the_exit_code_says_so(sweep_file: Callable[[str], Path], tmp_path: Path,
                                                          capsys: pytest.CaptureFixture[str]) -> None:
-    path = sweep_file("grid:\n  /gpc/*:N2: [2]\n  /gpc/*:Nu: [1, 3]\n  puma_sim:duration: [0.05]\n")
+    path = sweep_file("grid:\n  /gpc/*:N2: [4]\n  /gpc/*:Nu: [1, 5]\n  puma_sim:duration: [0.05]\n")
     out = tmp_path / "out"
     assert experiment_main(["--offline", "--sweep", str(path), "--out", str(out), "--workers", "1"]) == EXIT_RUN_FAILED
     ok, bad = read_rows(out / "sweep.csv")
     assert ok["error"] == "" and ok["valid"] == "1" and float(ok["track_max_rad"]) > 0
-    assert bad["/gpc/*:Nu"] == "3" and bad["valid"] == "0"
-    assert bad["error"] == "GPCConfigError: N2, Nu: Nu=3 must be in [1, N2=2]"
+    assert bad["/gpc/*:Nu"] == "5" and bad["valid"] == "0"
+    assert bad["error"] == "GPCConfigError: N2, Nu: Nu=5 must be in [1, N2=4]"
     assert all(np.isnan(float(bad[m])) for m in METRIC_COLUMNS)
     err = capsys.readouterr().err
-    assert "point 1 (mode=nr, /gpc/*:N2=2, /gpc/*:Nu=3, puma_sim:duration=0.05) failed: GPCConfigError" in err
+    assert "point 1 (mode=nr, /gpc/*:N2=4, /gpc/*:Nu=5, puma_sim:duration=0.05) failed: GPCConfigError" in err
     md = (out / "sweep.md").read_text()
     assert "Failed points: 1; invalid runs: 0." in md and "- point 1 (nr, " in md
 
