@@ -237,3 +237,13 @@ def test_report_has_the_margins(tmp_path: Path) -> None:
     assert report["nominal_margins"]["joint2"]["phase_margin_deg"] == pytest.approx(margins[1].phase_margin_deg)
     md = (tmp_path / "report.md").read_text()
     assert "## Nominal loop margins" in md and f"| joint2 | {margins[1].spectral_radius:.4f} |" in md
+
+
+def test_shipped_margins_document_is_what_the_cli_writes_and_meets_the_thresholds() -> None:
+    """docs/margins.md quotes the table of paper.yaml as the CLI writes it, and the shipped tuning warns of nothing."""
+    from gpc_bringup.nominal_models import config_margins, margins_markdown
+
+    margins = config_margins(share_file("gpc_bringup", "config/paper.yaml"))
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "margins.md").read_text()
+    assert margins_markdown(margins) in doc, "docs/margins.md is stale: gpc_nominal_models --margins-md"
+    assert all(m.stable and not margin_warnings(m) for m in margins), [margin_warnings(m) for m in margins]

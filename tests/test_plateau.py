@@ -5,12 +5,12 @@
 - **the plateau**: lambda 0.1x and 10x the shipped (relative) value and N2 = 15 and 80, each with a
   0 kg and a 10 kg payload and the plant's friction on; the targets are final error <= 1e-6 rad, max
   tracking error <= 2e-3 rad and no time at a torque limit. The bounds below are a few times what the
-  runs achieve (the worst, at lambda 10x and 0 kg: final 1.8e-11 rad, max tracking 4.8e-4 rad; the plateau is
+  runs achieve (the worst, at lambda 10x: final 6.3e-11 rad, max tracking 2.6e-4 rad at 0 kg; the plateau is
   measured in docs/sweeps/), so a change that narrows the plateau fails here long before the targets;
 - **beyond it**: lambda 0.01x and 100x, and N2 = 10, with a 10 kg payload and friction: stable, inside
-  the torque limits, final error <= 1e-3 rad (achieved <= 2.6e-10 rad, max tracking <= 7.3e-4 rad);
+  the torque limits, final error <= 1e-3 rad (achieved <= 2.0e-10 rad, max tracking <= 4.2e-4 rad);
 - **RLS adapts**: where the plant differs from the model (payload 0 or 10 kg, friction, armature x0.5
-  and x2), RLS tracks no worse than N-R (better by 4.5x on the armature points); where both are
+  and x2), RLS tracks no worse than N-R (better by 4.7x on the armature points); where both are
   round-off (final errors below 1e-10 rad) the estimator's rounding decides, not the model.
 
 Without the terminal cost (``terminal: none``, eq. 4 as printed) lambda 10x ends 5.6e-3 rad off and
@@ -30,10 +30,10 @@ PAPER = "config/paper.yaml"
 MODES = ("nr", "rls")
 FINAL_TARGET_RAD = 1e-6
 TRACK_TARGET_RAD = 2e-3
-PLATEAU_FINAL_BOUND_RAD = 1e-10     # achieved <= 4.3e-11
-PLATEAU_TRACK_BOUND_RAD = 5e-4      # achieved <= 4.8e-4
-BEYOND_FINAL_BOUND_RAD = 3e-10      # achieved <= 2.6e-10 (target 1e-3)
-BEYOND_TRACK_BOUND_RAD = 1e-3       # achieved <= 7.3e-4
+PLATEAU_FINAL_BOUND_RAD = 1e-10     # achieved <= 6.3e-11
+PLATEAU_TRACK_BOUND_RAD = 4e-4      # achieved <= 2.6e-4
+BEYOND_FINAL_BOUND_RAD = 3e-10      # achieved <= 2.0e-10 (target 1e-3)
+BEYOND_TRACK_BOUND_RAD = 6e-4       # achieved <= 4.2e-4
 ROUND_OFF_RAD = 1e-10
 
 
@@ -109,7 +109,7 @@ def test_rls_tracks_a_mismatched_plant_no_worse_than_nr(offline_run, sim: dict[s
 def test_rls_beats_nr_where_the_inertia_is_wrong(offline_run, sim: dict[str, Any]) -> None:
     nr = _overall(offline_run, "nr", {}, sim)
     rls = _overall(offline_run, "rls", {}, sim)
-    # achieved: N-R 4.7e-6 / 5.0e-6 rad, RLS 1.0e-6 / 1.1e-6 rad
+    # achieved: N-R 6.1e-6 / 6.5e-6 rad, RLS 1.3e-6 / 1.3e-6 rad
     assert rls["track_max_motion_max_rad"] <= 0.5 * nr["track_max_motion_max_rad"], (nr, rls)
 
 

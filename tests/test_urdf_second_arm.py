@@ -107,13 +107,13 @@ def test_yaml_and_urdf_are_the_published_model(ur5_file: Path) -> None:
         assert_allclose(flange_in_mr.homogeneous, datas[2].oMf[tool].homogeneous, rtol=0, atol=1e-12)
 
 
-# Issue 6's targets: final error 1e-6 rad, RMS 2e-4 rad, max 2e-3 rad. The bounds below are about 10x the
-# worst measured over both descriptions (N-R final 6.4e-12 YAML / 8.9e-12 URDF, RMS 1.2e-6, max 3.0e-6 rad;
-# RLS final 3.4e-12 / 4.2e-11, RMS 3.0e-7, max 1.6e-6 rad), so a 10x regression fails. The final errors
-# are round-off: 1e-15 differences between the two dynamics builds move them by 10x.
+# Issue 6's targets: final error 1e-6 rad, RMS 2e-4 rad, max 2e-3 rad. The bounds below are 2x to 12x the
+# worst measured over both descriptions (N-R final 4.8e-11 YAML / 4.8e-11 URDF, RMS 1.6e-6, max 4.0e-6 rad;
+# RLS final 3.8e-11 / 3.2e-11, RMS 5.0e-7, max 1.3e-6 rad). The final errors are round-off: 1e-15
+# differences between the two dynamics builds move them by up to 10x.
 BOUNDS = {"nr": (9e-11, 1.2e-5, 3e-5), "rls": (4e-10, 3e-6, 1.6e-5)}
 # Largest joint-angle difference between the URDF-built and the YAML-built closed loops (measured
-# N-R 6.4e-12 rad, RLS 1.3e-8 rad: RLS's estimator amplifies the builds' 1e-15 differences).
+# N-R 5.7e-12 rad, RLS 1.3e-10 rad: RLS's estimator amplifies the builds' 1e-15 differences).
 SAME_RUN_RAD = {"nr": 6e-11, "rls": 1.3e-7}
 
 

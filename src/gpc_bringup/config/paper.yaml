@@ -58,7 +58,7 @@ trajectory_publisher:
     N1: 1
     N2: 20                         # 20 ms output horizon
     Nu: 3                          # control horizon
-    lambda: [1.0e+4]               # weight on (delta u)^2, relative to each joint's B(1)^2 = (dt^2/J)^2 (lambda_relative)
+    lambda: [3.0e+3]               # weight on (delta u)^2, relative to each joint's B(1)^2 = (dt^2/J)^2 (lambda_relative)
     lambda_relative: true          # one lambda means the same loop on every joint; false: absolute, the paper's units
     terminal: lq                   # LQ cost-to-go beyond N2: the nominal loop is stable for every lambda and N2
     adapt: false                   # N-R keeps the physics model fixed (the paper's faster variant)
