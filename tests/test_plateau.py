@@ -9,9 +9,11 @@
   measured in docs/sweeps/), so a change that narrows the plateau fails here long before the targets;
 - **beyond it**: lambda 0.01x and 100x, and N2 = 10, with a 10 kg payload and friction: stable, inside
   the torque limits, final error <= 1e-3 rad (achieved <= 2.0e-10 rad, max tracking <= 4.2e-4 rad);
-- **RLS adapts**: where the plant differs from the model (payload 0 or 10 kg, friction, armature x0.5
-  and x2), RLS tracks no worse than N-R (better by 4.7x on the armature points); where both are
-  round-off (final errors below 1e-10 rad) the estimator's rounding decides, not the model.
+- **RLS against N-R**: where the plant differs from the model (payload 0 or 10 kg, friction, armature
+  x0.5 and x2), RLS tracks no worse than N-R; where both are round-off (final errors below 1e-10 rad)
+  the estimator's rounding decides, not the model. This is not adaptation: on this move the input
+  increments carry little information on b, and with ``rls.scaled_prior`` the estimate stays near its
+  prior (b0 at 2.0x the local true value on the wrist with the armature x2).
 
 Without the terminal cost (``terminal: none``, eq. 4 as printed) lambda 10x ends 5.6e-3 rad off and
 N2 = 10 9.3e-2 rad off: ``test_the_finite_horizon_law_falls_off_the_plateau`` keeps that contrast.
@@ -106,7 +108,9 @@ def test_rls_tracks_a_mismatched_plant_no_worse_than_nr(offline_run, sim: dict[s
 
 
 @pytest.mark.parametrize("sim", [{"armature_scale": 0.5}, {"armature_scale": 2.0}], ids=["x0.5", "x2"])
-def test_rls_beats_nr_where_the_inertia_is_wrong(offline_run, sim: dict[str, Any]) -> None:
+def test_rls_tracks_closer_than_nr_where_the_inertia_is_wrong(offline_run, sim: dict[str, Any]) -> None:
+    """As on the nominal plant (6.2e-6 against 1.3e-6 rad): N-R stops at |dU| <= 1e-7 relative, RLS
+    solves eq. (10) exactly; the estimate barely moves (see the module docstring)."""
     nr = _overall(offline_run, "nr", {}, sim)
     rls = _overall(offline_run, "rls", {}, sim)
     # achieved: N-R 6.1e-6 / 6.5e-6 rad, RLS 1.3e-6 / 1.3e-6 rad
