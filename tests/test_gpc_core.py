@@ -130,6 +130,11 @@ def test_closed_loop_step_matches_hand_written_law(mode: str) -> None:
     ({"nr_max_iter": float("inf")}, r"nr_max_iter=inf must be an integer"),
     ({"N2": float("nan")}, r"N2=nan must be an integer"),
     ({"a": (float("nan"),)}, r"finite"),
+    ({"terminal": "lqr"}, r"terminal='lqr' must be one of \['lq', 'none'\]"),
+    ({"N2": 2, "Nu": 1}, r"terminal='lq' needs N2 - na >= N1 .* but N2=2, na=2, N1=1"),
+    ({"N2": 3, "Nu": 3}, r"terminal='lq' needs N2 >= Nu \+ nb \+ delay = 4 .* but N2=3"),
+    ({"b": (1e-7, -1e-7), "lam_relative": True}, r"lambda relative to B\(1\)\^2 needs a weight > 0, but B\(1\)"),
+    ({"lam": -1.0, "lam_relative": True}, r"lambda=\[-1.0, -1.0\] must be finite and > 0"),
 ])
 def test_config_validation(changes: dict, match: str) -> None:
     cfg = dataclasses.replace(GPCConfig(), **changes)

@@ -125,13 +125,15 @@ class GPCConfig:
 
     def lam_vector(self) -> np.ndarray:
         """The absolute lambda(j) of eq. (4), ``j = 1..Nu``, as an array (``lam * B(1)^2`` if relative)."""
+        lam = self._lam_as_given()
+        return lam * self.lam_scale() if self.lam_relative else lam
+
+    def _lam_as_given(self) -> np.ndarray:
+        """``lam`` as configured (absolute or relative), one value per move ``j = 1..Nu``."""
         if isinstance(self.lam, (tuple, list, np.ndarray)):
             lam = np.array([float(x) for x in self.lam], dtype=float)
-            if lam.size == 1:
-                lam = np.full(self.Nu, lam[0])
-        else:
-            lam = np.full(self.Nu, float(self.lam))
-        return lam * self.lam_scale() if self.lam_relative else lam
+            return np.full(self.Nu, lam[0]) if lam.size == 1 else lam
+        return np.full(self.Nu, float(self.lam))
 
     def lam_scale(self) -> float:
         """``B(1)^2`` of the configured model: what a relative ``lam`` is multiplied by."""
@@ -177,19 +179,22 @@ class GPCConfig:
             n = len(self.lam)
             if n not in (1, self.Nu):
                 raise GPCConfigError(f"lambda has {n} values; needs 1 or Nu={self.Nu}")
-        lam = self.lam_vector()
+        lam = self._lam_as_given()
         if not (np.all(np.isfinite(lam)) and np.all(lam > 0.0)):
             raise GPCConfigError(f"lambda={lam.tolist()} must be finite and > 0")
         try:
             model = self.model()
         except ModelError as exc:
             raise GPCConfigError(str(exc)) from None
+        if self.lam_relative:
+            lam = self.lam_vector()
+            if not np.all(lam > 0.0):
+                raise GPCConfigError(f"lambda relative to B(1)^2 needs a weight > 0, but B(1) = b0 + .. + b_nb = "
+                                     f"{sum(model.b):.3g} (b={list(model.b)}) gives lambda * B(1)^2 = {lam.tolist()}")
         if self.N2 <= model.delay:
             raise GPCConfigError(f"N2={self.N2} must be > delay={model.delay} (else no output is affected)")
         if model.b[0] == 0.0:
             raise GPCConfigError(f"b0={model.b[0]} must be non-zero (a zero prior deadlocks the loop; use delay for dead time)")
-        if self.lam_relative and self.lam_scale() == 0.0:
-            raise GPCConfigError(f"lambda relative to B(1)^2 needs B(1) != 0, but b={list(model.b)} sums to 0")
         self._validate_terminal(model, lam)
         t = tuple(self.t)
         if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in t):
