@@ -40,11 +40,18 @@ PACED_LIMIT = 100
 EQUAL_TOL_RAD = 1e-9
 """Lockstep is deterministic: a held step changes when it is taken, not what it computes."""
 PROGRESS = re.compile(r"sim t =\s+([\d.]+)/")
+SIM_FINISHED = re.compile(r"\]: finished \d+ steps")
 
 
 def _sim_time_s(log: Path) -> float:
     found = PROGRESS.findall(log.read_text(errors="replace"))
     return float(found[-1]) if found else -1.0
+
+
+def _sim_finished(out: Path, composed: bool) -> bool:
+    """Whether the simulator has stepped to its end (its log says so before the launcher stops the recorder)."""
+    log = out / "nr" / "logs" / ("composed.log" if composed else "puma_sim.log")
+    return log.exists() and SIM_FINISHED.search(log.read_text(errors="replace")) is not None
 
 
 def _recorder_pid(out: Path) -> int:
@@ -69,10 +76,12 @@ def _run_with_frozen_recorder(tmp_path: Path, limit: int, composed: bool = True)
             if paced:
                 time.sleep(FREEZE_WITH_PACING_S)
             else:
-                # Frozen until the loop has published more states than a writer's history keeps.
+                # Frozen until the loop has published more states than a writer's history keeps, or has
+                # ended (a fast loop may end between two progress lines; the recorder is released before
+                # the launcher stops it).
                 need_s = t_frozen + 1.5 * STREAM_DEPTH * DT_S
-                wait_until(lambda: proc.poll() is not None or _sim_time_s(log) >= min(need_s, DURATION_S - 0.5),
-                           120.0, f"sim t >= {need_s:.3f} s in {log}")
+                wait_until(lambda: proc.poll() is not None or _sim_time_s(log) >= min(need_s, DURATION_S - 0.5)
+                           or _sim_finished(out, composed), 120.0, f"sim t >= {need_s:.3f} s in {log}")
         finally:
             os.kill(pid, signal.SIGCONT)
         code = finish_experiment(proc, 240.0)

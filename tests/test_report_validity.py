@@ -7,6 +7,7 @@ key and for one that reports none (absent = unknown, never a failure).
 from __future__ import annotations
 
 import dataclasses
+import re
 import json
 import subprocess
 from pathlib import Path
@@ -108,6 +109,17 @@ def test_each_rule_makes_a_run_invalid_with_its_reason(base: RunData, change: di
     assert __import__("re").match(reason, v.invalid_reasons[0]), v.invalid_reasons
     short = judge_run(run, allow_short=True)
     assert short.valid is ("move_end_s" in change)  # --allow-short permits the short run and nothing else
+
+
+def test_a_bag_that_lost_the_tail_of_a_full_run_is_missing_states_not_short(base: RunData) -> None:
+    """The simulator ran past the motion (the launcher saw t = 3.495 s), the bag ends at 1.995 s, before the
+    motion's end at 3 s: the run did not end early, its recorder lost states; --allow-short permits nothing."""
+    run = dataclasses.replace(base, sim_final_t_s=3.495, move_end_s=3.0)
+    for allow_short in (False, True):
+        v = judge_run(run, allow_short=allow_short)
+        assert not v.valid and not v.allowed_reasons and len(v.invalid_reasons) == 1, v
+        assert re.match(r"^300 of its 700 states \(t = 0\.000 to 3\.495 s every 0\.005 s\) are missing from "
+                        r"/joint_states: the recorder did not take them$", v.invalid_reasons[0]), v.invalid_reasons
 
 
 def test_a_clean_run_and_an_older_simulator_are_valid(base: RunData) -> None:

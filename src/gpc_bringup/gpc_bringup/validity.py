@@ -2,9 +2,10 @@
 
 A run is **invalid** when any of these holds (each gives one reason, in words and numbers):
 
-- it ended before the motion ended: its last state is more than half a step before the reference's
-  last knot, so its "final" errors are taken mid-move (permitted with ``--allow-short``, which
-  permits nothing else);
+- it ended before the motion ended: its last state (:func:`last_state_step`: the simulator's, where
+  the launcher saw it live, not the bag's) is more than half a step before the reference's last knot,
+  so its "final" errors are taken mid-move (permitted with ``--allow-short``, which permits nothing
+  else); a bag that lost the run's tail is missing states instead;
 - its bag was recovered by ``bag_reindex`` (the recorder did not close it: data may be missing);
 - states are missing: the stamps on ``/joint_states`` do not cover every step ``k dt`` from the first
   to the last (the recorder did not take them, e.g. when it fell behind a faster loop);
@@ -105,7 +106,7 @@ def judge_run(run: RunData, *, allow_short: bool = False) -> Verdict:
     """The :class:`Verdict` on ``run`` by the rules of this module."""
     reasons: list[str] = []
     allowed: list[str] = []
-    t_end = float(run.t_s[-1])
+    t_end = last_state_step(run) * run.dt_s
     if t_end < run.move_end_s - 0.5 * run.dt_s:
         short = (f"{SHORT_RUN_REASON}: the last state is at t = {t_end:.3f} s, the reference moves until "
                  f"{run.move_end_s:.3f} s (its final errors are taken mid-move)")
